@@ -12,9 +12,9 @@ Conventions (stated once, used everywhere in the project):
 * ``S(a)`` is the skew matrix with ``S(a) b = a x b``.
 * ``w_ab_c`` is the angular velocity of frame b relative to a, expressed in c.
 
-Every function broadcasts over leading axes: a single quaternion is ``(4,)``, a batch is
-``(..., 4)``; vectors are ``(..., 3)`` and matrices ``(..., 3, 3)``. scipy's ``Rotation``
-is scalar-last; it is used as a test oracle only.
+Every function broadcasts over leading axes: a single quaternion is ``(4,)``, a batch
+is ``(..., 4)``; vectors are ``(..., 3)`` and matrices ``(..., 3, 3)``. scipy's
+``Rotation`` is scalar-last; it is used as a test oracle only.
 
 >>> import numpy as np
 >>> q = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), np.pi / 2)
@@ -273,7 +273,7 @@ def quat_from_matrix(R: ArrayLike) -> FloatArray:
 
 
 def quat_from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> FloatArray:
-    """Quaternion ``[cos(angle/2), k sin(angle/2)]`` for rotation by ``angle`` about ``k``.
+    """Quaternion ``[cos(angle/2), k sin(angle/2)]``: rotation by ``angle`` about k.
 
     Args:
         axis: (..., 3) rotation axis; normalised here (a zero axis raises).
@@ -377,7 +377,9 @@ def quat_from_two_vectors(
             fb = np.broadcast_to(_as_float(fallback_axis, 3, "fallback_axis"), a.shape)
             fb_perp = fb - np.sum(fb * ua, axis=-1, keepdims=True) * ua
             ok = np.linalg.norm(fb_perp, axis=-1, keepdims=True) > 1e-6
-            axis = np.where(ok, fb_perp, least - np.sum(least * ua, -1, keepdims=True) * ua)
+            axis = np.where(
+                ok, fb_perp, least - np.sum(least * ua, -1, keepdims=True) * ua
+            )
         else:
             axis = least - np.sum(least * ua, axis=-1, keepdims=True) * ua
         axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
