@@ -1,0 +1,68 @@
+"""World: urban maps (ground and buildings) with batched geometric queries, and layouts.
+
+See ``urban`` for frames and conventions (NED, ground at D = 0, Remark 2 prisms).
+"""
+
+from .layouts import (
+    EARTH_RADIUS,
+    PAPER_START_HEADING,
+    PAPER_STARTS,
+    PAPER_SWITCH_RADII,
+    PAPER_WAYPOINTS,
+    TRAP_START,
+    TRAP_START_HEADING,
+    TRAP_WAYPOINTS,
+    example_geojson_path,
+    load_geojson,
+    paper_layout,
+    procedural_city,
+    trap_layout,
+)
+from .urban import (
+    COLLISION_BUILDING,
+    COLLISION_GROUND,
+    COLLISION_NONE,
+    COLLISION_UAV,
+    Box,
+    BuildingDetection,
+    ClosestBuilding,
+    Collision,
+    Cylinder,
+    DetectionBox,
+    GroundInfo,
+    HeightField,
+    Polygon,
+    UavDetection,
+    UrbanMap,
+)
+
+__all__ = [
+    "COLLISION_BUILDING",
+    "COLLISION_GROUND",
+    "COLLISION_NONE",
+    "COLLISION_UAV",
+    "EARTH_RADIUS",
+    "PAPER_STARTS",
+    "PAPER_START_HEADING",
+    "PAPER_SWITCH_RADII",
+    "PAPER_WAYPOINTS",
+    "TRAP_START",
+    "TRAP_START_HEADING",
+    "TRAP_WAYPOINTS",
+    "Box",
+    "BuildingDetection",
+    "ClosestBuilding",
+    "Collision",
+    "Cylinder",
+    "DetectionBox",
+    "GroundInfo",
+    "HeightField",
+    "Polygon",
+    "UavDetection",
+    "UrbanMap",
+    "example_geojson_path",
+    "load_geojson",
+    "paper_layout",
+    "procedural_city",
+    "trap_layout",
+]
