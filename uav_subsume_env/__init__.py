@@ -1,7 +1,58 @@
 """uav_subsume_env: multi-UAV fixed-wing flight in cities, with subsumption guidance.
 
 ``import uav_subsume_env`` loads numpy, gymnasium and pettingzoo only; torch, SB3 and
-matplotlib load lazily where they are used.
+matplotlib load lazily where they are used. Public API::
+
+    uav_subsume_env.parallel_env(scenario="paper", **overrides)   # PettingZoo Parallel
+    uav_subsume_env.env(...)                                      # AEC (wrapped)
+    uav_subsume_env.raw_env(...)                                  # AEC (unwrapped)
+    uav_subsume_env.list_scenarios(), SCENARIOS, register_scenario(name, Scenario(...))
+    gymnasium.make("uav_subsume_env/PaperSingle-v0")              # single-agent ids
+
+The baseline policy is :class:`uav_subsume_env.agents.SubsumptionPolicy`.
 """
 
 __version__ = "0.1.0"
+
+from .envs import (
+    GYM_IDS,
+    SCENARIOS,
+    Scenario,
+    env,
+    geojson_scenario,
+    list_scenarios,
+    parallel_env,
+    raw_env,
+    register_scenario,
+)
+
+__all__ = [
+    "GYM_IDS",
+    "SCENARIOS",
+    "Scenario",
+    "__version__",
+    "env",
+    "geojson_scenario",
+    "list_scenarios",
+    "parallel_env",
+    "raw_env",
+    "register_gym_ids",
+    "register_scenario",
+]
+
+
+def register_gym_ids() -> None:
+    """Register the Gymnasium ids of :data:`GYM_IDS` (done on import; idempotent)."""
+    import gymnasium
+
+    for env_id, kwargs in GYM_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                id=env_id,
+                entry_point="uav_subsume_env.envs.single:UavSubsumeSingleEnv",
+                kwargs=dict(kwargs),
+                disable_env_checker=False,
+            )
+
+
+register_gym_ids()

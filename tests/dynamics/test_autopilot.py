@@ -305,15 +305,15 @@ def test_airspeed_in_wind_and_turbulence(capsys):
     sees the mean wind only, aircraft 1 also Dryden turbulence (``DRYDEN_SIMULINK``:
     W6 = 15 m/s, sigma_u = 2.07 m/s, L_u = 263 m at 100 m), seed 1. Default gains.
 
-    Measured (30 s): mean wind only, Va settles to 50 +- 1 m/s in 11.6 s and to
-    +- 0.2 m/s in 24.8 s. With turbulence the gusts (correlation time L_u/V = 5 s) are
-    beyond the airspeed loop (poles 0.14 and 0.36 1/s): for t > 15 s, mean Va - 50 =
-    0.25 m/s, rms 1.35 m/s, range 47.0-52.8 m/s (3 seeds in 60 s, t > 30 s: rms
-    1.05-1.26 m/s, range 46.3-53.5 m/s). So +-1 m/s holds in the mean wind, and in
-    turbulence only on average; the raw airspeed stays within +-4.5 m/s (PROTO saw
-    45-54 m/s).
+    Measured (30 s, default k_V = 3 1/s): mean wind only, Va settles to 50 +- 1 m/s in
+    1.2 s and to +- 0.2 m/s in 1.8 s. With turbulence (gust correlation time L_u/V =
+    5 s; the u gust is an OU process with no finite derivative, so raw Va cannot be
+    held exactly by a thrust-limited loop), for t > 15 s: mean Va - 50 = 0.02 m/s,
+    rms 0.53 m/s, range 48.4-51.3 m/s, and the 1 s moving average stays within
+    0.83 m/s of 50. (With PROTO's k_V = 0.5: rms 1.2-1.35 m/s, 1 s average up to 3 m/s.)
     Asserted: settling (+-1 m/s) < 15 s; |Va - 50| < 0.5 m/s after 20 s (mean wind);
-    turbulent: |mean| < 0.5 m/s, rms < 1.6 m/s, |Va - 50| < 4.5 m/s; eta~ > 0.99.
+    turbulent: |mean| < 0.5 m/s, rms < 1.6 m/s, |Va - 50| < 4.5 m/s, 1 s average
+    within +-1 m/s; eta~ > 0.99.
     """
     from uav_subsume_env.dynamics.wind import DRYDEN_OFF, DRYDEN_SIMULINK, Wind
 
@@ -345,6 +345,13 @@ def test_airspeed_in_wind_and_turbulence(capsys):
             f"{e1.mean():.3f}, rms {np.sqrt(np.mean(e1**2)):.3f}, range "
             f"{Va[m, 1].min():.2f}..{Va[m, 1].max():.2f} m/s"
         )
+    # 1 s moving average of the turbulent airspeed after settling: within +-1 m/s.
+    k = int(round(1.0 / DT))
+    Va_avg = np.convolve(Va[:, 1], np.ones(k) / k, mode="valid")
+    avg_dev = np.abs(Va_avg[t[k - 1 :] > 15.0] - V0).max()
+    with capsys.disabled():
+        print(f"[wind] turbulence, 1 s moving average: max |Va - 50| {avg_dev:.3f} m/s")
+    assert avg_dev < 1.0
     assert Va[1, 0] < 41.0  # the step really happened
     assert t_set < 15.0
     assert np.abs(Va[t > t_set, 0] - V0).max() < 1.0

@@ -14,7 +14,12 @@ design in that spirit:
   then saturation at ``+-af.delta_max`` (§5.3);
 * throttle: ``m Va_dot = T cos(alpha) cos(beta) + F0_x^w`` (F0: aerodynamic force plus
   gravity, without thrust) is feedback-linearised with PI action on ``V~`` and the
-  thrust is inverted with :func:`fixedwing.thrust_for` (bisection) (§5.5).
+  thrust is inverted in closed form with :func:`fixedwing.thrust_inverse` (§5.5).
+
+The model terms at the current state (air data, moment at zero deflection, F0_x^w and
+its derivative by the surfaces, T_p(Va, 0)) come from one pass of
+:func:`fixedwing.control_terms`, which runs the kernel of :func:`fixedwing.step`; the
+aerodynamic model exists only there.
 
 Frames (PHYSICS.md §1): n = NED, b = body, w = wind, d = desired. ``q_ab`` rotates
 b-vectors into a (``quat_to_matrix(q_ab) == R_b_a``); ``w_ab_c`` is the rate of b
@@ -116,6 +121,20 @@ def _mtv(R: FloatArray, v: FloatArray) -> FloatArray:
     return (R * v[:, None, :]).sum(axis=0)
 
 
+# rows of the autopilot in its workspace (after fixedwing.control_terms' 16 rows)
+_AP_LAYOUT: dict[str, int] = {}
+_AP_ROWS = 0
+for _name, _k in (
+    ("ha", 2), ("cs", 4), ("pbw", 4), ("o16", 16), ("qnw", 4), ("qdw", 4),
+    ("rwd", 9), ("rwb", 9), ("wnw", 6), ("wnww", 3), ("werr", 3), ("a4", 4),
+    ("s", 3), ("wdw", 3), ("wdb", 3), ("dqs", 3), ("draw", 3), ("ls", 1), ("tt", 4),
+):  # fmt: skip
+    _AP_LAYOUT[_name] = _AP_ROWS
+    _AP_ROWS += _k
+_HALF = np.array(0.5)
+_ONE = np.array(1.0)
+
+
 # --- gains ---------------------------------------------------------------------------
 
 
@@ -129,7 +148,7 @@ class AutopilotGains:
     lam: float = 1.5  # 1/s, lambda: sliding-surface slope, s = w~ + lam sigma eps~
     K: tuple[float, float, float] | float = 6.0  # 1/s, s_dot = -K s (per w-axis)
     delta_h: float = 0.1  # -, hysteresis half-width of the e_q+- sign switch
-    k_V: float = 0.5  # 1/s, airspeed proportional gain
+    k_V: float = 3.0  # 1/s, airspeed proportional gain (PHYSICS §5.5 PROTO: 0.5)
     k_I: float = 0.05  # 1/s^2, airspeed integral gain
     k_s: float = 0.0  # rad/s^2, boundary-layer robust term -k_s sat(s/phi); 0 = off
     phi: float = 0.1  # rad/s, boundary-layer width of the robust term
@@ -209,29 +228,153 @@ class Autopilot:
         if int(n) != n or n < 1:
             raise ValueError(f"n must be a positive integer, got {n!r}")
         self.af = af
-        self.n = int(n)
-        self.gains = AutopilotGains() if gains is None else gains
-        g = self.gains
+        self.n = n = int(n)
+        self.gains = g = AutopilotGains() if gains is None else gains
         self._lam = float(g.lam)
         self._K = g.K_vec[:, None]  # (3, 1)
         self._J = af.J[:, :, None]  # (3, 3, 1)
         self._mass = float(af.mass)
         self._dmax = float(af.delta_max)
-        self.sigma = np.ones(self.n)
-        self.I_V = np.zeros(self.n)
-        self.delta_t_prev = np.full(self.n, 0.5)
-        self.delta_prev = np.zeros((self.n, 4))
+        self.sigma = np.ones(n)
+        self.I_V = np.zeros(n)
+        self.delta_t_prev = np.full(n, 0.5)
+        self.delta_prev = np.zeros((n, 4))
         self.delta_prev[:, 3] = 0.5
-        self._fresh = np.ones(self.n, dtype=bool)
-        self._sat_hi = np.zeros(self.n, dtype=bool)  # delta_t at 1
-        self._sat_lo = np.zeros(self.n, dtype=bool)  # delta_t at 0
-        z3 = np.zeros((3, self.n))
-        self.eta = np.ones(self.n)
-        self._eps = self._s = self._w_err = self._w_dot_b = self._tau = z3
-        self._d_raw = (z3[0], z3[0], z3[0])
-        self.Va = np.zeros(self.n)
-        self.Va_err = np.zeros(self.n)
-        self.T_req = np.zeros(self.n)
+        self._fresh = np.ones(n, dtype=bool)
+        self._any_fresh = True
+        self._sat = np.zeros(n)  # +1: delta_t at 1, -1: at 0, else 0
+        self.Va_err = np.zeros(n)
+        self.T_req = np.zeros(n)
+        self._state_keys = (*self.__dict__, "_state_keys")
+        self._build(n)
+
+    def __getstate__(self) -> dict:
+        """Pickle the controller state; workspace views are rebuilt on load."""
+        state = {k: self.__dict__[k] for k in self._state_keys}
+        state["_WS"] = self._w.WS.copy()
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        """Restore from :meth:`__getstate__`: rebuild the workspace, copy its rows."""
+        WS = state.pop("_WS")
+        self.__dict__.update(state)
+        self._build(self.n)
+        self._w.WS[...] = WS
+
+    def _build(self, n: int) -> None:
+        """Workspace rows (shared with fixedwing.control_terms) and gather tables."""
+        w = self._w = fw.control_workspace(self.af, n, self.gains.Va_min, _AP_ROWS)
+        WS = w.WS
+        base = w.r_user + 16
+        R = {k: base + r for k, r in _AP_LAYOUT.items()}
+        self._R = R
+
+        def v(name: str, k: int) -> FloatArray:
+            return WS[R[name] : R[name] + k]
+
+        self._ha, self._cs, self._pbw = v("ha", 2), v("cs", 4), v("pbw", 4)
+        self._pbw3 = self._pbw.reshape(2, 2, n)
+        self._o16 = v("o16", 16)
+        self._o44 = self._o16.reshape(4, 4, n)
+        self._qnw, self._qdw = v("qnw", 4), v("qdw", 4)
+        self._qdw[0] = 1.0  # eta~ = 1 before the first call
+        self._rwd, self._rwb = v("rwd", 9), v("rwb", 9)
+        self._rwd3, self._rwb3 = self._rwd.reshape(3, 3, n), self._rwb.reshape(3, 3, n)
+        self._wnw = v("wnw", 6)  # [w_nd_w, w_nd_w_dot]
+        self._wnww, self._werr, self._a4 = v("wnww", 3), v("werr", 3), v("a4", 4)
+        self._sv, self._wdw, self._wdb = v("s", 3), v("wdw", 3), v("wdb", 3)
+        self._dqs, self._draw = v("dqs", 3), v("draw", 3)
+        self._ls, self._tt = WS[R["ls"]], v("tt", 4)
+        self._G16 = np.empty((16, n))
+        self._G36 = np.empty((36, n))
+        self._PR3 = np.empty((3, 3, n))
+        self._GL = np.empty((21, n))
+        self._GR = np.empty((21, n))
+        self._F4 = np.empty((4, n))
+        # gather tables: q_nb (x) q_bw with q_bw = sgn * pbw[perm] (see __call__)
+        perm, sg = np.array([0, 3, 2, 1]), np.array([1.0, -1.0, -1.0, 1.0])
+        i, j = _QM_IDX // 4, _QM_IDX % 4
+        o16 = R["o16"]
+        self._i_qnw = (o16 + 4 * i + perm[j]).astype(np.intp)
+        self._c_qnw = (_QM_SGN[:, 0] * sg[j])[:, None]
+        self._i_qdw = (o16 + _QM_IDX).astype(np.intp)
+        self._i_rwd = (o16 + _R_IDX).astype(np.intp)
+        i, j = _R_IDX // 4, _R_IDX % 4
+        self._i_rwb = (o16 + 4 * perm[i] + perm[j]).astype(np.intp)
+        self._c_rwb = (_R_SGN[:, 0] * sg[i] * sg[j])[:, None]
+        self._lay_wdot = self._layer_wdot()
+        self._lay_dqs = self._layer_dqs()
+
+    def _pad(self, rows: list[list[tuple[int, int, float]]], k: int):
+        one = self._w.r_one
+        rows = [r + [(one, one, 0.0)] * (k - len(r)) for r in rows]
+        L = np.array([t[0] for r in rows for t in r], dtype=np.intp)
+        Rr = np.array([t[1] for r in rows for t in r], dtype=np.intp)
+        C = np.array([t[2] for r in rows for t in r])[:, None]
+        return L, Rr, C, k
+
+    def _layer_wdot(self):
+        """w_dot_w = w_nd_w_dot - w~ x w_nd_w - ls eps_dot - K s (PHYSICS §5.2) as
+        signed products, ``ls eps_dot = 0.5 (a4_0 w~ + a4_eps x w~)``, a4 = ls q_dw."""
+        R, one = self._R, self._w.r_one
+        we, wn, a4, s = R["werr"], R["wnw"], R["a4"], R["s"]
+        K = self._K[:, 0]
+        rows = []
+        for i in range(3):
+            j, k = (i + 1) % 3, (i + 2) % 3
+            rows.append([
+                (wn + 3 + i, one, 1.0),
+                (we + j, wn + k, -1.0), (we + k, wn + j, 1.0),
+                (a4, we + i, -0.5),
+                (a4 + 1 + j, we + k, -0.5), (a4 + 1 + k, we + j, 0.5),
+                (s + i, one, -float(K[i])),
+            ])  # fmt: skip
+        return self._pad(rows, 7)
+
+    def _layer_dqs(self):
+        """qS [de, da, dr] = inv_alloc (J w_dot_b + w x J w - tau0) (§5.2-5.3)."""
+        R, w = self._R, self._w
+        c = w.c
+        J = self.af.J
+        wdb, xw, one = R["wdb"], w.r_x[0] + 10, w.r_one
+        tau0 = w.r_user + 2
+        eps = np.zeros((3, 3, 3))
+        eps[0, 1, 2] = eps[1, 2, 0] = eps[2, 0, 1] = 1.0
+        eps[0, 2, 1] = eps[2, 1, 0] = eps[1, 0, 2] = -1.0
+        rows = []
+        for o in range(3):
+            terms: dict[tuple[int, int], float] = {}
+
+            def add(key, val, terms=terms):
+                terms[key] = terms.get(key, 0.0) + val
+
+            for i in range(3):
+                a = c.inv_alloc[o, i]
+                if a == 0.0:
+                    continue
+                for j in range(3):
+                    add((wdb + j, one), a * J[i, j])
+                for j in range(3):
+                    for k in range(3):
+                        for m in range(3):
+                            e = eps[i, j, k] * J[k, m]
+                            if e != 0.0:
+                                jj, mm = min(j, m), max(j, m)
+                                add((xw + jj, xw + mm), a * e)
+                add((tau0 + i, one), -a)
+            rows.append([(k[0], k[1], v) for k, v in terms.items() if v != 0.0])
+        return self._pad(rows, max(len(r) for r in rows))
+
+    def _bilinear(self, lay, out: FloatArray) -> None:
+        L, Rr, C, k = lay
+        m = L.shape[0]
+        GL, GR = self._GL[:m], self._GR[:m]
+        WS = self._w.WS
+        np.take(WS, L, 0, GL, "clip")
+        np.take(WS, Rr, 0, GR, "clip")
+        np.multiply(GL, GR, out=GL)
+        np.multiply(GL, C, out=GL)
+        np.add.reduce(GL.reshape(-1, k, self.n), 1, None, out)
 
     def reset(self, mask: ArrayLike | None = None, delta_t: ArrayLike = 0.5) -> None:
         """Reset the sign (re-initialised from eta~ on the next call), the integrator
@@ -247,13 +390,13 @@ class Autopilot:
             raise ValueError(f"mask has shape {m.shape}, expected ({self.n},)")
         dt_ = np.broadcast_to(np.asarray(delta_t, dtype=np.float64), (self.n,))
         self._fresh = self._fresh | m
+        self._any_fresh = bool(self._fresh.any())
         self.sigma = np.where(m, 1.0, self.sigma)
         self.I_V = np.where(m, 0.0, self.I_V)
         self.delta_t_prev = np.where(m, np.clip(dt_, 0.0, 1.0), self.delta_t_prev)
         self.delta_prev = np.where(m[:, None], 0.0, self.delta_prev)
         self.delta_prev[:, 3] = self.delta_t_prev
-        self._sat_hi = self._sat_hi & ~m
-        self._sat_lo = self._sat_lo & ~m
+        self._sat = np.where(m, 0.0, self._sat)
 
     def __call__(
         self,
@@ -281,13 +424,12 @@ class Autopilot:
 
         Returns:
             (n, 4) ``[delta_e, delta_a, delta_r, delta_t]`` [rad, rad, rad, -], surfaces
-            within ``+-af.delta_max`` and throttle in [0, 1].
+            within ``+-af.delta_max`` and throttle in [0, 1] (a new array).
         """
-        af, g, n = self.af, self.gains, self.n
+        g, n = self.gains, self.n
         x = np.asarray(x, dtype=np.float64)
         if x.shape != (n, 13):
             raise ValueError(f"x has shape {x.shape}, expected ({n}, 13)")
-        wind_n = np.asarray(wind_n, dtype=np.float64)
         q_nd = np.asarray(q_nd, dtype=np.float64)
         if q_nd.shape != (n, 4):
             raise ValueError(f"q_nd has shape {q_nd.shape}, expected ({n}, 4)")
@@ -298,195 +440,198 @@ class Autopilot:
                 f"w_nd_d, w_nd_d_dot have shapes {w_nd_d.shape}, {w_nd_d_dot.shape}, "
                 f"expected ({n}, 3)"
             )
+        mul, add, take, red = np.multiply, np.add, np.take, np.add.reduce
+        WS = self._w.WS
 
-        # --- air data and the wind frame (PHYSICS §1.3) ----------------------------
-        ad = fw.air_data(x, wind_n)
-        Va, alpha, beta = ad.Va, ad.alpha, ad.beta
-        Va_s = np.maximum(Va, g.Va_min)  # for divisions and the allocation
-        xT = x.T
-        w_nb_b = xT[10:13]  # (3, n)
-        # q_bw = [cos a/2, 0, -sin a/2, 0] (x) [cos b/2, 0, 0, sin b/2] (§1.3), as in
-        # fixedwing.q_bw, written on (4, n) rows to save the stacking
-        ha = 0.5 * alpha
-        hb = 0.5 * beta
-        ca, sa, cb, sb = np.cos(ha), np.sin(ha), np.cos(hb), np.sin(hb)
-        q_bw = np.empty((4, n))
-        q_bw[0] = ca * cb
-        q_bw[1] = -sa * sb
-        q_bw[2] = -sa * cb
-        q_bw[3] = ca * sb
-        R_w_b = _qmat(q_bw)  # (3, 3, n)
-        q_nw = _qmul(xT[6:10], q_bw)
+        # --- model terms at the current state, one pass (fixedwing) -----------------
+        t = fw.control_terms(self._w, x, wind_n, self.delta_t_prev)
+        X = t.X
+        w_nb_b = X[10:13]
+
+        # --- wind frame (PHYSICS §1.3): q_bw from the half angles ------------------
+        # q_bw = [cos a/2, 0, -sin a/2, 0] (x) [cos b/2, 0, 0, sin b/2]
+        #      = [ca cb, -sa sb, -sa cb, ca sb] = sgn * pbw[perm], with
+        # pbw = [ca cb, ca sb, sa cb, sa sb] (ca = cos(a/2), ...); the signs and the
+        # permutation are folded into the gather tables below.
+        cs = self._cs
+        mul(t.ab, _HALF, out=self._ha)
+        np.cos(self._ha, out=cs[0:2])
+        np.sin(self._ha, out=cs[2:4])
+        mul(cs[0::2, None], cs[None, 1::2], out=self._pbw3)
+        G16 = self._G16
+        mul(X[6:10, None], self._pbw[None], out=self._o44)  # q_nb (x) q_bw
+        take(WS, self._i_qnw, 0, G16, "clip")
+        mul(G16, self._c_qnw, out=G16)
+        red(G16.reshape(4, 4, n), 1, None, self._qnw)
 
         # --- attitude error and the hysteretic sign (§5.1) --------------------------
-        q_dw = _qmul(q_nd.T, q_nw, _QCM_SGN)  # q_nd* (x) q_nw
-        eta = q_dw[0]
-        eps = q_dw[1:]
-        sigma = np.where(self._fresh, np.where(eta >= 0.0, 1.0, -1.0), self.sigma)
-        sigma = np.where(sigma * eta < -g.delta_h, -sigma, sigma)
-        self._fresh[:] = False
+        mul(q_nd.T[:, None], self._qnw[None], out=self._o44)  # q_nd* (x) q_nw
+        take(WS, self._i_qdw, 0, G16, "clip")
+        mul(G16, _QCM_SGN, out=G16)
+        qdw = self._qdw
+        red(G16.reshape(4, 4, n), 1, None, qdw)
+        eta = qdw[0]
+        sigma = self.sigma
+        if self._any_fresh:
+            sigma = np.where(self._fresh, np.where(eta >= 0.0, 1.0, -1.0), sigma)
+            self._fresh[:] = False
+            self._any_fresh = False
+        # flip where sigma eta~ < -delta_h: sigma <- sign(sigma (sigma eta~ + delta_h))
+        tt = self._tt[0]
+        mul(sigma, eta, out=tt)
+        add(tt, g.delta_h, out=tt)
+        mul(tt, sigma, out=tt)
+        sigma = np.copysign(_ONE, tt)
+
+        # --- rotations R_w_d (of q_dw) and R_w_b (of q_bw) ---------------------------
+        G36 = self._G36
+        mul(qdw[:, None], qdw[None], out=self._o44)
+        take(WS, self._i_rwd, 0, G36, "clip")
+        mul(G36, _R_SGN, out=G36)
+        red(G36.reshape(9, 4, n), 1, None, self._rwd)
+        mul(self._pbw[:, None], self._pbw[None], out=self._o44)
+        take(WS, self._i_rwb, 0, G36, "clip")
+        mul(G36, self._c_rwb, out=G36)
+        red(G36.reshape(9, 4, n), 1, None, self._rwb)
+        PR3, wnw = self._PR3, self._wnw
+        mul(self._rwd3, w_nd_d.T[:, None], out=PR3)  # R_d^w w_nd_d
+        red(PR3, 0, None, wnw[0:3])
+        mul(self._rwd3, w_nd_d_dot.T[:, None], out=PR3)
+        red(PR3, 0, None, wnw[3:6])
+        mul(self._rwb3, w_nb_b[:, None], out=PR3)  # R_b^w w_nb_b
+        red(PR3, 0, None, self._wnww)
+        if g.exact_wind_rate:
+            w_bw_w = self._wind_frame_rate(x, wind_n, t)
+            add(self._wnww, w_bw_w, out=self._wnww)
 
         # --- sliding surface and torque law (§5.2) ----------------------------------
-        R_w_d = _qmat(q_dw)
-        # R_d^w = (R_w^d)^T applied to [w_nd_d, w_nd_d_dot]: (3, 2, n)
-        w_nd_w = _mtv(R_w_d, w_nd_d.T)
-        w_nd_w_dot = _mtv(R_w_d, w_nd_d_dot.T)  # R_d^w applied to w_nd_d_dot
-        w_nw_w = _mtv(R_w_b, w_nb_b)  # R_b^w w_nb_b
-        if g.exact_wind_rate:
-            w_bw_w = self._wind_frame_rate(x, wind_n, ad, Va_s)
-            w_nw_w = w_nw_w + w_bw_w
-        w_err = w_nw_w - w_nd_w  # w~ = w_dw^w
-        ls = self._lam * sigma
-        s = w_err + ls * eps
-        eps_dot = 0.5 * (eta * w_err + _cross(eps, w_err))
-        w_dot_w = w_nd_w_dot - _cross(w_err, w_nd_w) - ls * eps_dot - self._K * s
+        werr, a4, s = self._werr, self._a4, self._sv
+        np.subtract(self._wnww, wnw[0:3], out=werr)  # w~ = w_dw^w
+        mul(sigma, self._lam, out=self._ls)
+        mul(qdw, self._ls, out=a4)
+        add(werr, a4[1:4], out=s)
+        wdw = self._wdw
+        self._bilinear(self._lay_wdot, wdw)
         if g.k_s > 0.0:
-            w_dot_w = w_dot_w - g.k_s * np.clip(s / g.phi, -1.0, 1.0)
+            wdw -= g.k_s * np.clip(s / g.phi, -1.0, 1.0)
         if g.exact_wind_rate:
             # w_nw = R_b^w w_nb + w_bw => R_b^w w_nb_dot = w_nw_dot + w_bw x R_b^w w_nb
             # (w_bw_dot neglected)
-            w_dot_w = w_dot_w + _cross(w_bw_w, w_nw_w - w_bw_w)
-        w_dot_b = _mv(R_w_b, w_dot_w)
-        tau = _mv(self._J, w_dot_b) + _cross(w_nb_b, _mv(self._J, w_nb_b))
+            wdw += _cross(w_bw_w, self._wnww - w_bw_w)
+        mul(self._rwb3, wdw[None], out=PR3)  # R_w_b w_dot_w
+        red(PR3, 1, None, self._wdb)
 
-        # --- moment allocation (§5.3) -----------------------------------------------
-        T_p, Q_p = fw.propulsion(af, Va, self.delta_t_prev)
-        tau0, B = fw.moment_allocation_terms(af, Va_s, alpha, beta, x[:, 10:13], Q_p)
-        r = tau.T - tau0  # (n, 3) moment still needed from the surfaces
-        de, da, dr = self._allocate(r, B)
+        # --- moment allocation (§5.3): qS [de, da, dr] = A^-1 (tau - tau0) ----------
+        draw = self._draw
+        self._bilinear(self._lay_dqs, self._dqs)
+        np.divide(self._dqs, t.qS, out=draw)
+        D = np.empty((5, n))  # [1, de, da, dr, dt]
         dmax = self._dmax
-        de_s = np.minimum(np.maximum(de, -dmax), dmax)
+        np.maximum(draw[0], -dmax, out=D[1])
+        np.minimum(D[1], dmax, out=D[1])
         if g.scale_lateral:
-            big = np.maximum(np.maximum(np.abs(da), np.abs(dr)), dmax)
-            k = dmax / big
-            da_s, dr_s = da * k, dr * k
+            tt = self._tt
+            np.abs(draw[1:3], out=tt[0:2])
+            np.maximum(tt[0], tt[1], out=tt[2])
+            np.maximum(tt[2], dmax, out=tt[2])
+            np.divide(dmax, tt[2], out=tt[2])
+            mul(draw[1:3], tt[2], out=D[2:4])
         else:
-            da_s = np.minimum(np.maximum(da, -dmax), dmax)
-            dr_s = np.minimum(np.maximum(dr, -dmax), dmax)
+            np.maximum(draw[1:3], -dmax, out=D[2:4])
+            np.minimum(D[2:4], dmax, out=D[2:4])
 
         # --- airspeed and throttle (§5.5) --------------------------------------------
-        Va_err = Va - Vd  # Vd, Vd_dot: scalar or (n,), broadcast
+        Va_err = np.subtract(t.Va, Vd)  # Vd, Vd_dot: scalar or (n,), broadcast
         # anti-windup: freeze I_V while delta_t sits at a limit and V~ pushes further in
-        push = (self._sat_hi & (Va_err < 0.0)) | (self._sat_lo & (Va_err > 0.0))
-        I_V = np.where(push, self.I_V, self.I_V + Va_err * dt)
-        delta_sfc = np.stack((de_s, da_s, dr_s, self.delta_t_prev), axis=1)
-        F0_xw = self._force_xw_without_thrust(x, wind_n, ad, delta_sfc, T_p, Va_s)
-        ca_cb = np.maximum(np.cos(alpha) * np.cos(beta), g.cos_min)
-        a_cmd = Vd_dot - g.k_V * Va_err - g.k_I * I_V
-        T_req = (self._mass * a_cmd - F0_xw) / ca_cb
-        dt_cmd = fw.thrust_for(af, Va, T_req)
-        sat_hi = dt_cmd >= 1.0
-        sat_lo = dt_cmd <= 0.0
+        push = np.less(mul(self._sat, Va_err), 0.0)
+        I_V = mul(Va_err, dt)
+        add(I_V, self.I_V, out=I_V)
+        np.copyto(I_V, self.I_V, where=push)
+        # F_x^w without thrust at the new surfaces: F0 + dF . [de, da, dr]
+        D[0] = 1.0
+        F4 = self._F4
+        mul(WS[self._w.r_user + 5 : self._w.r_user + 9], D[0:4], out=F4)
+        F0 = red(F4, 0)
+        ca_cb = np.maximum(t.cacb, g.cos_min)
+        T_req = mul(Va_err, -self._mass * g.k_V)
+        T_req -= (self._mass * g.k_I) * I_V
+        if not (np.ndim(Vd_dot) == 0 and Vd_dot == 0.0):
+            T_req += self._mass * np.asarray(Vd_dot, dtype=np.float64)
+        T_req -= F0
+        T_req /= ca_cb
+        dt_cmd = fw.thrust_inverse(self.af, t.Va, t.Va2, T_req, t.T0)
+        D[4] = dt_cmd
+        sat = np.greater_equal(dt_cmd, 1.0).astype(np.float64)
+        sat -= dt_cmd <= 0.0
 
-        delta = np.stack((de_s, da_s, dr_s, dt_cmd), axis=1)
-
+        delta = D[1:5].T
         # --- state and diagnostics -------------------------------------------------
         self.sigma = sigma
         self.I_V = I_V
         self.delta_t_prev = dt_cmd
         self.delta_prev = delta
-        self._sat_hi, self._sat_lo = sat_hi, sat_lo
-        # diagnostics: cheap references now, (n, k) arrays built on access
-        self.eta = eta
-        self._eps = eps
-        self._s = s
-        self._w_err = w_err
-        self._w_dot_b = w_dot_b
-        self._tau = tau
-        self._d_raw = (de, da, dr)
-        self.Va = Va
+        self._sat = sat
         self.Va_err = Va_err
         self.T_req = T_req
         return delta
 
-    # --- diagnostics of the last call ------------------------------------------------
+    # --- diagnostics of the last call (copies) ---------------------------------------
+
+    @property
+    def eta(self) -> FloatArray:
+        """(n,) eta~ of q_dw."""
+        return self._qdw[0].copy()
+
+    @property
+    def Va(self) -> FloatArray:
+        """(n,) airspeed [m/s] at the last call."""
+        return self._w.WS[self._w.r_b + 3].copy()
 
     @property
     def e_q(self) -> FloatArray:
         """(n, 4) error function ``[1 - sigma eta~, eps~]`` (§5.1)."""
-        return np.concatenate(((1.0 - self.sigma * self.eta)[:, None], self._eps.T), 1)
+        q = self._qdw.T.copy()
+        q[:, 0] = 1.0 - self.sigma * q[:, 0]
+        return q
 
     @property
     def s(self) -> FloatArray:
         """(n, 3) sliding surface in w [rad/s]."""
-        return self._s.T
+        return self._sv.T.copy()
 
     @property
     def w_dw_w(self) -> FloatArray:
         """(n, 3) rate error w~ = w_nw_w - R_d_w w_nd_d [rad/s]."""
-        return self._w_err.T
+        return self._werr.T.copy()
 
     @property
     def w_dot_cmd_b(self) -> FloatArray:
         """(n, 3) commanded body angular acceleration [rad/s^2]."""
-        return self._w_dot_b.T
+        return self._wdb.T.copy()
 
     @property
     def tau_cmd(self) -> FloatArray:
-        """(n, 3) commanded body moment [N m]."""
-        return self._tau.T
+        """(n, 3) commanded body moment ``J w_dot_cmd_b + w x J w`` [N m]."""
+        w = self._w.X[0][10:13]
+        tau = _mv(self._J, self._wdb) + _cross(w, _mv(self._J, w))
+        return tau.T.copy()
 
     @property
     def delta_cmd(self) -> FloatArray:
         """(n, 4) command before surface saturation (throttle as output)."""
-        return np.stack((*self._d_raw, self.delta_t_prev), axis=1)
+        return np.concatenate((self._draw.T, self.delta_t_prev[:, None]), axis=1)
 
     @property
     def saturated(self) -> BoolArray:
         """(n, 4) bool: channel limited (surfaces at +-delta_max, throttle at 0/1)."""
-        raw = np.stack(self._d_raw, axis=1)
         return np.concatenate(
-            (raw != self.delta_prev[:, :3], (self._sat_hi | self._sat_lo)[:, None]), 1
+            (self._draw.T != self.delta_prev[:, :3], (self._sat != 0.0)[:, None]), 1
         )
 
     # --- helpers ---------------------------------------------------------------------
 
-    def _allocate(
-        self, r: FloatArray, B: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Solve ``B [delta_a, delta_e, delta_r] = r`` using B's structure (§5.3).
-
-        delta_e comes from the pitch row alone, (delta_a, delta_r) from the 2x2
-        roll/yaw block (Set A/B determinant ``-0.0117 b^2 qS^2``, never zero).
-
-        Args:
-            r: (n, 3) moment still needed from the surfaces [N m].
-            B: (n, 3, 3) moment per radian of ``[delta_a, delta_e, delta_r]``.
-
-        Returns:
-            Unsaturated ``(delta_e, delta_a, delta_r)``, each (n,) [rad].
-        """
-        b00, b02 = B[:, 0, 0], B[:, 0, 2]
-        b20, b22 = B[:, 2, 0], B[:, 2, 2]
-        det = b00 * b22 - b02 * b20
-        r0, r2 = r[:, 0], r[:, 2]
-        de = r[:, 1] / B[:, 1, 1]
-        da = (b22 * r0 - b02 * r2) / det
-        dr = (b00 * r2 - b20 * r0) / det
-        return de, da, dr
-
-    def _force_xw_without_thrust(
-        self,
-        x: FloatArray,
-        wind_n: FloatArray,
-        ad: fw.AirData,
-        delta: FloatArray,
-        T_p: FloatArray,
-        Va_s: FloatArray,
-    ) -> FloatArray:
-        """``F0_x^w``: component along x_w of the aerodynamic force plus gravity [N].
-
-        ``m Va_dot = F_x^w`` (PHYSICS §1.3); the thrust ``T_p`` (along x_b) of the
-        throttle in ``delta`` is taken out again.
-        """  # fmt: skip
-        f_b, _ = fw.forces_moments(self.af, x, delta, wind_n)
-        vr = ad.vr_b
-        return (
-            vr[:, 0] * (f_b[:, 0] - T_p) + vr[:, 1] * f_b[:, 1] + vr[:, 2] * f_b[:, 2]
-        ) / Va_s
-
     def _wind_frame_rate(
-        self, x: FloatArray, wind_n: FloatArray, ad: fw.AirData, Va_s: FloatArray
+        self, x: FloatArray, wind_n: ArrayLike, t: fw.ControlTerms
     ) -> FloatArray:
         """(3, n) ``w_bw^w = [-alpha_dot sin(beta), -alpha_dot cos(beta), beta_dot]``.
 
@@ -494,16 +639,18 @@ class Autopilot:
         with the force of the previous command.
         """
         f_b, _ = fw.forces_moments(self.af, x, self.delta_prev, wind_n)
-        vr = ad.vr_b.T
-        vr_dot = f_b.T / self._mass - _cross(x.T[10:13], vr)
+        vr = t.vr
+        vr_dot = f_b.T / self._mass - _cross(t.X[10:13], vr)
         u, v, w = vr
         ud, vd, wd = vr_dot
+        Va_s = t.Va_s
+        beta = t.ab[1]
         alpha_dot = (u * wd - w * ud) / np.maximum(u * u + w * w, self.gains.Va_min**2)
         Va_dot = (u * ud + v * vd + w * wd) / Va_s
-        cb = np.maximum(np.cos(ad.beta), 1e-3)
+        cb = np.maximum(np.cos(beta), 1e-3)
         beta_dot = (vd * Va_s - v * Va_dot) / (Va_s * Va_s * cb)
-        sb = np.sin(ad.beta)
-        return np.stack((-alpha_dot * sb, -alpha_dot * np.cos(ad.beta), beta_dot))
+        sb = np.sin(beta)
+        return np.stack((-alpha_dot * sb, -alpha_dot * np.cos(beta), beta_dot))
 
 
 # --- reference helpers for tests and demos --------------------------------------------

@@ -163,6 +163,8 @@ class GuidanceConfig:
         3.0  # with a building latched, UAVs only within this*r_uav
     )
     complete_range_factor: float = 2.0  # complete beyond this * box_length [m/m]
+    building_preempts_uav: bool = True  # a closing building in the box replaces a
+    # latched UAV that is not within uav_ignore_factor * r_uav (False: PROTO rule)
     c_min: float = 1e-3  # clamp on |c|, |h| inside S^+ [m] (§6.9)
     # ground (§6.6)
     h_safe: float = 40.0  # AGL to keep [m] (paper §4)
@@ -596,7 +598,8 @@ def collision_task(
       sector rule (closest point left of x_w -> s = -1 -> pass right);
     * re-latch to a new such candidate only below ``switch_ratio`` x the current
       distance; with a building latched, UAVs only within ``uav_ignore_factor r_uav``
-      (centre distance);
+      (centre distance); with a UAV latched that is not that close, a closing
+      building in the box takes over at once (``building_preempts_uav``);
     * complete when ``(v_des - v_o).c^n <= -complete_opening V_g |c^n|``, when
       ``|c^n| > complete_range_factor L_box``, or when the latched one is gone from the
       candidates.
@@ -683,6 +686,21 @@ def collision_task(
     switch = np.isfinite(best) & (
         ~keep | ((best < config.switch_ratio * cur_dist) & (j_c != j_l))
     )
+    # the mirror of the rule above: with a UAV latched that is not close (centre
+    # distance >= uav_ignore_factor r_uav), a building in the box that is closing
+    # takes over at once. Buildings do not move out of the way; waiting for the
+    # switch_ratio rule lets one come within a few metres before it is avoided.
+    if config.building_preempts_uav:
+        cand_b = np.where(eligible & ~is_uav, dist, np.inf)
+        j_b = np.argmin(cand_b, axis=1)
+        preempt = (
+            keep
+            & latch.is_uav
+            & (centre_dist[take, j_l] >= config.uav_ignore_factor * config.r_uav)
+            & np.isfinite(cand_b[take, j_b])
+        )
+        j_c = np.where(preempt, j_b, j_c)
+        switch = switch | preempt
     on = keep | switch
     j = np.where(switch, j_c, j_l)
     sign = np.where(switch, sector_sign[take, j_c], np.where(keep, latch.sign, 0.0))

@@ -867,6 +867,40 @@ class UrbanMap:
             valid.reshape(lead),
         )
 
+    def building_points(
+        self, p_n: ArrayLike, index: ArrayLike, v_n: ArrayLike | None = None
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Closest wall point of one given building per aircraft (Remark 2).
+
+        Used to keep a latched obstacle visible after it has left the detection box.
+
+        Args:
+            p_n: (n, 3) positions, NED m.
+            index: (n,) building index per aircraft, in ``[0, n_buildings)``.
+            v_n: (n, 3) ground velocities, NED m/s, for the sliding velocity.
+
+        Returns:
+            ``(p_o_n (n, 3), p_o_dot_n (n, 3), distance (n,))`` as in
+            ``closest_building_points`` (``p_o_D = p_D``, ``p_o_dot_D = v_D``).
+        """
+        p = np.asarray(p_n, dtype=np.float64).reshape(-1, 3)
+        n = len(p)
+        idx = np.asarray(index, dtype=np.int64).reshape(n)
+        if n and (np.any(idx < 0) or np.any(idx >= self.n_buildings)):
+            raise ValueError("building_points: index out of range")
+        v = None if v_n is None else np.asarray(v_n, dtype=np.float64).reshape(n, 3)
+        out_p = p.copy()
+        out_pd = np.zeros((n, 3))
+        if v is not None:
+            out_pd[:, 2] = v[:, 2]
+        if n == 0:
+            return out_p, out_pd, np.zeros(0)
+        dist, pt, pdot = self._per_building(p[:, :2], None if v is None else v[:, :2])
+        r = np.arange(n)
+        out_p[:, :2] = pt[r, idx]
+        out_pd[:, :2] = pdot[r, idx]
+        return out_p, out_pd, dist[r, idx]
+
     def building_distance_3d(self, p_n: ArrayLike) -> tuple[FloatArray, IntArray]:
         """3-D distance to the closest building solid, walls and roofs (0 inside).
 

@@ -1,0 +1,693 @@
+"""The PettingZoo ``ParallelEnv``: teams of fixed-wing UAVs in a city.
+
+Dicts keyed by agent name exist only here; everything below is batched arrays over
+aircraft (:class:`~uav_subsume_env.envs.core.Simulator`).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+from pettingzoo import ParallelEnv
+
+from .observation import (
+    REWARD_TERMS,
+    ObservationLayout,
+    ObsSources,
+    build_observations,
+    clearance_violation,
+    make_layout,
+    neighbours,
+    residual_commands,
+    reward_terms,
+    reward_weights,
+)
+from .scenario import Scenario, make_scenario
+
+__all__ = ["UavSubsumeParallelEnv", "parallel_env", "raw_env", "env"]
+
+FloatArray = NDArray[np.float64]
+_KIND_NAMES = {0: "none", 1: "ground", 2: "building", 3: "uav"}
+
+
+def _outward_f32(a: FloatArray, up: bool) -> NDArray[np.float32]:
+    """float32 bounds that contain the float64 ones."""
+    f = a.astype(np.float32)
+    lim = np.float32(np.inf if up else -np.inf)
+    bad = (f.astype(np.float64) < a) if up else (f.astype(np.float64) > a)
+    return np.where(bad, np.nextafter(f, lim), f).astype(np.float32)
+
+
+class UavSubsumeParallelEnv(ParallelEnv):
+    """Fixed-wing UAV teams crossing a city under subsumption guidance.
+
+    ## Description
+
+    Each agent ``uav_i`` is a Set B Aerosonde (6-DOF, RK4) flying through an urban map
+    in mean wind plus Dryden turbulence toward its waypoints. The env runs the
+    paper's subsumption controller (ground avoidance > collision avoidance > waypoint
+    tracking, then wind compensation; one quaternion product, eqs. 18-19) with its
+    reference governor and sliding-surface autopilot at the physics rate
+    (``physics_dt``, 100 Hz); agents act every ``agent_dt`` (10 Hz) and the action is
+    held over the substeps. Scenarios (map, starts, waypoints, wind, clearances,
+    rewards, limits) are named configs, see :mod:`uav_subsume_env.envs.scenario`.
+
+    ## Action Space
+
+    ``Box(float32)``, chosen by ``action_mode``; bounds are documented per mode. Finite
+    values outside the Box are clipped and counted in ``infos[agent]["clipped"]``.
+
+    * ``residual`` (default): ``3 R`` (+1 with ``residual_speed``) values in [-1, 1].
+      Slot r's rotation vector is ``a[3r:3r+3] * residual_max_angle`` [rad], expressed
+      in the frame left by the layers below it and inserted at its place in the layer
+      list (default ``("waypoint", "residual", "collision", "ground", "wind")``); its
+      norm is clipped to ``residual_max_angle``. The optional last value times
+      ``speed_offset_max`` is added to V_d [m/s]. **A zero action is exactly the
+      paper's baseline** (bit for bit).
+    * ``guidance``: 7 values in [-1, 1]: ``r = a[0:3] * guidance_max_angle`` is the
+      rotation vector of the desired attitude relative to the wind frame at the start
+      of the step (``q_nd = q_nw (x) exp(r)``), ``w = a[3:6] * guidance_max_rate`` its
+      rate feed-forward in d [rad/s] (q_nd is propagated with it over the substeps),
+      ``a[6] * speed_offset_max`` the offset to V_d [m/s]. Goes to the autopilot
+      directly (guidance and governor bypassed). The baseline's own command is in the
+      observation (``baseline_attitude``, ``baseline_rate``).
+    * ``surfaces``: physical units ``[delta_e, delta_a, delta_r]`` in
+      ``[-delta_max, delta_max]`` rad and ``delta_t`` in [0, 1]; autopilot bypassed.
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (D,), float32)`` (``obs_dtype="float64"`` for bit-exact onboard
+    data). Named slices are in ``env.layout.slices`` (an
+    :class:`~uav_subsume_env.envs.observation.ObservationLayout`); every entry is a
+    physical quantity times a power-of-two scale; ``env.layout.get(obs, name)`` gives
+    it back in SI units. With K obstacle candidates (``detect_k`` buildings, 1 latched
+    building, ``min(uav_k, U - 1)`` UAVs), M neighbours, W waypoints, L layers:
+
+    =================  ======  =====  =======  ==============================
+    slice              shape   scale  unit     content
+    =================  ======  =====  =======  ==============================
+    position           3       2^-10  m        p_n, NED
+    velocity           3       2^-6   m/s      v_n, ground velocity, NED
+    airspeed           1       2^-6   m/s      V_a
+    aero_angles        2       1      rad      alpha, beta
+    attitude           6       1      -        R_b^n[:, 0], R_b^n[:, 1]
+                                               (body x, y in NED)
+    rates              3       1      rad/s    w_nb^b
+    agl                1       2^-8   m        height above the ground
+    waypoint_error     3       2^-10  m        p_wp - p_n
+    waypoint_progress  2       1      -        index / W, 1 if on the final waypoint
+    obstacle_rel       K x 6   mixed  m, m/s   (p_o - p_n) 2^-8,
+                                               (p_o_dot - v_n) 2^-6
+    obstacle_flags     K x 3   1      -        valid, is_uav, in_box
+    neighbour_rel      M x 6   mixed  m, m/s   nearest live UAVs: (p_j - p) 2^-8,
+                                               (v_j - v) 2^-6
+    neighbour_mask     M       1      -        neighbour present
+    wind               3       2^-4   m/s      wind (mean + gust), NED
+    baseline_attitude  3       1      rad      rotvec of q_wr (baseline reference in the
+                                               current wind frame; 0 before
+                                               the first step)
+    baseline_rate      3       1      rad/s    w_nr^r of the baseline reference
+    baseline_speed     1       2^-6   m/s      V_d
+    activity           L       1      -        task activity per layer (last substep)
+    time               1       1      -        t / time_limit
+    onboard_state      13      mixed  SI       [p_n 2^-10, v_b 2^-6, q_nb, w_nb^b]
+    onboard_air        6       mixed  SI       vr_n 2^-6, x_w^n
+    onboard_obstacles  K x 10  mixed  SI       p_o_n 2^-10, p_o_dot_n 2^-6, id, is_uav,
+                                               valid, in_box (as guidance sees them)
+    onboard_ground     6       mixed  m, m/s   p_g_n 2^-10, p_g_dot_n 2^-6
+    flight_plan        W x 4   2^-10  m        waypoints and switch radii (0: padding)
+    controls           4       1      rad, -   last [delta_e, delta_a, delta_r, delta_t]
+    =================  ======  =====  =======  ==============================
+
+    The ``onboard_*``, ``flight_plan`` and ``controls`` slices are what the flight
+    computer holds; the baseline policy runs its guidance, governor and autopilot from
+    them. ``env.layout.table()`` prints the table with index ranges.
+
+    ## Rewards
+
+    ``reward = sum_k w_k term_k`` with weights ``Scenario.rewards``
+    (:class:`~uav_subsume_env.envs.scenario.RewardConfig`); the unweighted terms are in
+    ``infos[agent]["reward_terms"]``: ``progress`` (m of progress toward the waypoint
+    current at the step start, / 100), ``waypoint`` (1 when an intermediate waypoint is
+    switched), ``arrival`` (1 on arrival), ``collision`` (1 on a crash), ``clearance``
+    (seconds inside the wall / AGL / UAV-separation margins, weighted by depth),
+    ``effort`` (squared norm of the normalised action), ``alive`` (1 per step).
+
+    ## Starting State
+
+    The scenario's starts (``starts`` or a lattice west of the map) flying
+    ``start_heading`` through the air at the trim of V_d (Set B, alpha = -0.0204 rad)
+    with ground velocity = air velocity + mean wind, plus uniform jitter
+    ``start_jitter`` (position, altitude, heading) drawn per UAV. Turbulence starts
+    stationary. Randomness: ``SeedSequence(seed)`` spawned into a turbulence stream
+    per UAV and a jitter stream.
+
+    ## Episode End
+
+    An agent **terminates** when it crashes (ground, building, or another UAV closer
+    than ``2 r_uav_collision``) or reaches its final waypoint (``R_sw_final``), and is
+    then frozen and removed from the others' obstacle lists. All live agents are
+    **truncated** at ``time_limit`` (or after ``max_cycles`` steps). Finished agents
+    leave ``agents``; ``agents == []`` at the end.
+
+    ## Arguments
+
+    ``parallel_env(scenario="paper", render_mode=None, **overrides)``; ``overrides``
+    are :class:`~uav_subsume_env.envs.scenario.Scenario` fields:
+
+    ====================  ==================================================
+    argument              meaning
+    ====================  ==================================================
+    scenario              registered name or a ``Scenario``
+    render_mode           None, ``"rgb_array"`` (top view) or ``"human"``
+    n_uavs                number of UAVs (``city``: 1..50)
+    action_mode           ``"residual"``, ``"guidance"``, ``"surfaces"``
+    layers                guidance layer order incl. residual slots
+    physics_dt, agent_dt  100 Hz and 10 Hz by default [s]
+    time_limit            truncation [s]
+    mean_wind_n           mean wind [m/s]; ``turbulence`` on/off
+    h_safe, r_clear       AGL to keep, obstacle clearance [m]
+    Vd, r_uav             desired airspeed [m/s], protective sphere [m]
+    start_jitter          (position m, altitude m, heading rad)
+    rewards               dict of reward weights / margins
+    n_neighbours          neighbours in the observation
+    obs_dtype             ``"float32"`` or ``"float64"``
+    ====================  ==================================================
+
+    ## Version History
+
+    * v0: initial release.
+    """
+
+    metadata = {
+        "name": "uav_subsume_v0",
+        "render_modes": ["rgb_array", "human"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper",
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        sc = make_scenario(scenario, **overrides)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode {render_mode!r} is not supported; allowed: None, "
+                f"{self.metadata['render_modes']}"
+            )
+        self._init_args = (scenario, render_mode, dict(overrides))
+        self.scenario = sc
+        self.render_mode = render_mode
+        self._build()
+
+    # pickling: rebuild from the constructor arguments, then restore the state
+    def __getstate__(self) -> dict[str, Any]:
+        return {"init": self._init_args, "dyn": self._dynamic_state()}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        scenario, render_mode, overrides = state["init"]
+        self.__init__(scenario, render_mode, **overrides)
+        if state["dyn"] is not None:
+            self.__dict__.update(state["dyn"])
+
+    def _dynamic_state(self) -> dict[str, Any] | None:
+        if not getattr(self, "_was_reset", False):
+            return None
+        keep = (
+            "sim", "agents", "_step_count", "_seed_seq", "_jitter_rng", "_traj",
+            "_clipped_total", "_shadow", "_returns", "_max_cycles", "_was_reset",
+        )  # fmt: skip
+        return {k: self.__dict__[k] for k in keep if k in self.__dict__}
+
+    def _build(self) -> None:
+        from uav_subsume_env.dynamics import fixedwing as fw
+        from uav_subsume_env.dynamics.airframe import AEROSONDE_50
+
+        from .core import SimConfig, Simulator
+
+        sc = self.scenario
+        self.world = sc.build_world()
+        self.possible_agents = list(sc.agents)
+        self.agents: list[str] = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        U = sc.n_uavs
+        self.layers = sc.resolved_layers
+        self.sim_config = SimConfig(
+            airframe=AEROSONDE_50,
+            guidance=sc.guidance_config,
+            layers=self.layers,
+            dryden=sc.dryden,
+            mean_wind_n=sc.mean_wind_n,
+            dt=sc.physics_dt,
+            r_uav_collision=sc.r_uav_collision,
+            detect_k=sc.detect_k,
+            uav_k=sc.uav_k,
+        )
+        self.sim = Simulator(self.world, 1, U, self.sim_config)
+        self.airframe = self.sim_config.airframe
+        self._p0, self._hd0 = sc.nominal_starts(self.world)
+        self._wps = sc.waypoint_lists(self.world, self._p0)  # (U, W, 3)
+        W = self._wps.shape[1]
+        self._radii = sc.switch_radii(W)
+        self._plan = np.concatenate(
+            [self._wps, np.broadcast_to(self._radii[None, :, None], (U, W, 1))], axis=2
+        )
+        self.layout: ObservationLayout = make_layout(
+            self.sim.n_candidates, sc.n_neighbours, W, self.layers
+        )
+        self._obs_dtype = np.dtype(sc.obs_dtype)
+        self._trim_x = functools.partial(fw.trim_state, self.airframe, sc.Vd)
+        self.residual_slots = sc.residual_slots
+        dm = float(self.airframe.delta_max)
+        mode = sc.action_mode
+        if mode == "residual":
+            adim = 3 * len(self.residual_slots) + int(sc.residual_speed)
+            lo, hi = -np.ones(adim), np.ones(adim)
+        elif mode == "guidance":
+            lo, hi = -np.ones(7), np.ones(7)
+        else:
+            lo = np.array([-dm, -dm, -dm, 0.0])
+            hi = np.array([dm, dm, dm, 1.0])
+        self._act_lo, self._act_hi = lo, hi
+        self._act_box = spaces.Box(
+            _outward_f32(lo, False), _outward_f32(hi, True), dtype=np.float32
+        )
+        self._obs_box = spaces.Box(
+            -np.inf, np.inf, shape=(self.layout.size,), dtype=self._obs_dtype
+        )
+        self._state_fields = 3 + 3 + 6 + 3 + 3 + 1
+        self.state_space = spaces.Box(
+            -np.inf,
+            np.inf,
+            shape=(U * self._state_fields + 1,),
+            dtype=self._obs_dtype,
+        )
+        self._max_cycles = sc.steps_limit
+        self._seed_seq = np.random.SeedSequence()
+        self._was_reset = False
+        self._fig = None
+
+    # ------------------------------------------------------------------ spaces
+    def observation_space(self, agent: str) -> spaces.Box:
+        """The observation Box of ``agent`` (built once: the same object every call)."""
+        self._check_agent(agent)
+        return self._obs_box
+
+    def action_space(self, agent: str) -> spaces.Box:
+        """The action Box of ``agent`` (built once: the same object every call)."""
+        self._check_agent(agent)
+        return self._act_box
+
+    def _check_agent(self, agent: Any) -> int:
+        try:
+            return self._index[agent]
+        except (KeyError, TypeError):
+            raise ValueError(
+                f"unknown agent {agent!r}; agents are {self.possible_agents[0]} ... "
+                f"{self.possible_agents[-1]}"
+            ) from None
+
+    @property
+    def max_cycles(self) -> int:
+        """Agent steps until truncation (settable, e.g. by PettingZoo's api test)."""
+        return self._max_cycles
+
+    @max_cycles.setter
+    def max_cycles(self, value: int) -> None:
+        if int(value) != value or value < 1:
+            raise ValueError(f"max_cycles must be an integer >= 1, got {value!r}")
+        self._max_cycles = min(int(value), self.scenario.steps_limit)
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self, seed: int | None = None, options: dict | None = None
+    ) -> tuple[dict[str, NDArray], dict[str, dict]]:
+        """Start an episode.
+
+        Args:
+            seed: int >= 0 seeds the env's ``SeedSequence``; None continues the
+                current sequence (fresh entropy on the first reset).
+            options: unused (accepted for API compatibility).
+
+        Returns:
+            ``(observations, infos)`` for every agent.
+        """
+        if seed is not None:
+            if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+                raise ValueError(f"seed must be an integer >= 0 or None, got {seed!r}")
+            self._seed_seq = np.random.SeedSequence(int(seed))
+        turb_ss, jitter_ss = self._seed_seq.spawn(2)
+        self._jitter_rng = np.random.default_rng(jitter_ss)
+        sc, U = self.scenario, self.scenario.n_uavs
+        p0, hd = sc.jittered_starts(self._p0, self._hd0, self._jitter_rng)
+        x0 = self._trim_x(p0, hd, wind_n=np.asarray(sc.mean_wind_n))
+        self.sim.reset(
+            x0.reshape(1, U, 13),
+            self._wps.reshape(1, U, -1, 3),
+            [turb_ss],
+            R_sw=np.broadcast_to(self._radii, (1, U, len(self._radii))),
+        )
+        self.agents = list(self.possible_agents)
+        self._step_count = 0
+        self._clipped_total = np.zeros(U, np.int64)
+        self._returns = np.zeros(U)
+        self._shadow = None
+        self._traj = [self.sim.x[:, 0:3].copy()]
+        self._was_reset = True
+        obs = self._observations()
+        infos = {a: {"t": 0.0, "wp_index": 0} for a in self.agents}
+        if self.render_mode == "human":
+            self.render()
+        return obs, infos
+
+    # ------------------------------------------------------------------ step
+    def _stack_actions(self, actions: dict[str, Any]) -> tuple[FloatArray, np.ndarray]:
+        if not isinstance(actions, dict):
+            raise ValueError(
+                f"actions must be a dict {{agent: array}}, got {type(actions).__name__}"
+            )
+        U = self.scenario.n_uavs
+        adim = self._act_lo.shape[0]
+        A = np.zeros((U, adim))
+        live = set(self.agents)
+        for agent, a in actions.items():
+            i = self._check_agent(agent)
+            if agent not in live:
+                raise ValueError(
+                    f"{agent}: got an action but the agent is done (terminated or "
+                    "truncated); live agents: " + ", ".join(self.agents)
+                )
+            try:
+                arr = np.asarray(a, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"{agent}: action must be a numeric array of shape ({adim},), "
+                    f"got {type(a).__name__}"
+                ) from None
+            if arr.shape != (adim,):
+                raise ValueError(
+                    f"{agent}: action has shape {arr.shape}, expected ({adim},)"
+                )
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{agent}: non-finite value in action {arr.tolist()}")
+            A[i] = arr
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"missing action for live agent(s) {missing}")
+        lo, hi = self._act_lo, self._act_hi
+        n_clip = np.sum((A < lo) | (A > hi), axis=1)
+        return np.clip(A, lo, hi), n_clip
+
+    def step(self, actions: dict[str, Any]):
+        """One agent step (``substeps`` physics substeps with the action held).
+
+        Args:
+            actions: ``{agent: array}`` for every live agent.
+
+        Returns:
+            ``(observations, rewards, terminations, truncations, infos)`` for the
+            agents live at the start of the step.
+        """
+        if not self._was_reset:
+            raise RuntimeError("step() called before reset()")
+        if not self.agents:
+            raise RuntimeError("step() called after the episode ended; call reset()")
+        A, n_clip = self._stack_actions(actions)
+        sc, sim = self.scenario, self.sim
+        U, dt = sc.n_uavs, sc.physics_dt
+        mode = sc.action_mode
+        Vd = None
+        if mode == "residual":
+            res, Vd, effort = residual_commands(
+                A,
+                len(self.residual_slots),
+                sc.residual_max_angle,
+                sc.Vd,
+                sc.speed_offset_max,
+                sc.residual_speed,
+            )
+        elif mode == "guidance":
+            from uav_subsume_env.rotations import quat_from_rotvec, quat_multiply
+
+            q0 = quat_multiply(
+                sim.q_nw, quat_from_rotvec(A[:, 0:3] * sc.guidance_max_angle)
+            )
+            w_cmd = A[:, 3:6] * sc.guidance_max_rate
+            Vd = sc.Vd + A[:, 6] * sc.speed_offset_max
+            effort = np.sum(A * A, axis=1)
+        else:
+            scale = np.array([self.airframe.delta_max] * 3 + [1.0])
+            effort = np.sum((A / scale) ** 2, axis=1)
+
+        p_start = sim.x[:, 0:3].copy()
+        wp_start = sim.p_wp_n
+        idx_start = sim.wp_index
+        crashed = np.zeros(U, bool)
+        arrived = np.zeros(U, bool)
+        margin = np.zeros(U)
+        rw = sc.rewards
+        for k in range(sc.substeps):
+            if mode == "residual":
+                sim.substep(residuals=res, Vd=Vd)
+            else:
+                self._run_shadow()
+                if mode == "guidance":
+                    from uav_subsume_env.rotations import (
+                        quat_from_rotvec,
+                        quat_multiply,
+                    )
+
+                    qk = quat_multiply(q0, quat_from_rotvec(w_cmd * (k * dt)))
+                    sim.substep(q_cmd=(qk, w_cmd, np.zeros_like(w_cmd)), Vd=Vd)
+                else:
+                    sim.substep(surfaces=A)
+            ev = sim.events_this_substep
+            crashed |= ev.crashed
+            arrived |= ev.arrived
+            alive = sim.alive
+            viol = clearance_violation(
+                sim.wall_clearance, sim.agl, sim.uav_distance, rw
+            )
+            margin += np.where(alive | ev.crashed, viol * dt, 0.0)
+        self._step_count += 1
+        self._traj.append(sim.x[:, 0:3].copy())
+
+        p_end = sim.x[:, 0:3]
+        d0 = np.linalg.norm(wp_start - p_start, axis=1)
+        d1 = np.linalg.norm(wp_start - p_end, axis=1)
+        switched = (sim.wp_index > idx_start) & ~arrived
+        terms = reward_terms(d0, d1, switched, arrived, crashed, margin, effort)
+        rew = terms @ reward_weights(rw)
+        self._returns += rew
+        self._clipped_total += n_clip
+
+        truncate = self._step_count >= self._max_cycles
+        obs = self._observations()
+        rewards, terms_d, truncs, infos = {}, {}, {}, {}
+        kind = sim.collision_kind
+        t_now = float(sim.t[0])
+        for a in self.agents:
+            i = self._index[a]
+            done = bool(crashed[i] or arrived[i])
+            rewards[a] = float(rew[i])
+            terms_d[a] = done
+            truncs[a] = bool(truncate and not done)
+            infos[a] = {
+                "t": t_now,
+                "events": {
+                    "crashed": bool(crashed[i]),
+                    "collision": _KIND_NAMES.get(int(kind[i]), "unknown"),
+                    "arrived": bool(arrived[i]),
+                    "waypoint_switched": bool(switched[i]),
+                },
+                "activity": self._activity_dict(i),
+                "reward_terms": dict(zip(REWARD_TERMS, terms[i].tolist())),
+                "wp_index": int(sim.wp_index[i]),
+                "clipped": int(n_clip[i]),
+                "clipped_total": int(self._clipped_total[i]),
+            }
+        self.agents = [a for a in self.agents if not (terms_d[a] or truncs[a])]
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terms_d, truncs, infos
+
+    def _run_shadow(self) -> None:
+        """In the guidance / surfaces modes, run the baseline guidance and governor on
+        the simulator's sensors (observation fields, and the collision latch that
+        keeps the latched building among the candidates, exactly as in residual
+        mode)."""
+        sim = self.sim
+        inp = sim.sensors
+        out = sim.guidance(inp, None)
+        ref = sim.governor(out, inp)
+        self._shadow = (out, ref)
+
+    def _baseline(self):
+        if self.scenario.action_mode == "residual":
+            out, ref = self.sim.guidance_out, self.sim.reference
+            return (out, ref) if out is not None else None
+        return self._shadow
+
+    def _activity_dict(self, i: int) -> dict[str, bool]:
+        b = self._baseline()
+        if b is None:
+            return dict.fromkeys(self.layers, False)
+        return {k: bool(v) for k, v in zip(self.layers, b[0].activity[i])}
+
+    # ------------------------------------------------------------------ observations
+    def _sources(self) -> ObsSources:
+        sim, sc = self.sim, self.scenario
+        U = sc.n_uavs
+        inp = sim.sensors
+        air = sim.air
+        b = self._baseline()
+        if b is None:
+            q_nr = sim.q_nw
+            w_nr = np.zeros((U, 3))
+            Vd = np.full(U, sc.Vd)
+            act = np.zeros((U, len(self.layers)), bool)
+        else:
+            out, ref = b
+            q_nr, w_nr, Vd, act = ref.q_nr, ref.w_nr_r, out.Vd, out.activity
+        nb_rel, nb_mask = neighbours(inp.p_n, inp.v_n, sim.alive, 1, sc.n_neighbours)
+        wps = sim.guidance.state.waypoint
+        return ObsSources(
+            x=sim.x,
+            v_n=inp.v_n,
+            vr_n=inp.vr_n,
+            Va=air.Va,
+            alpha=air.alpha,
+            beta=air.beta,
+            x_w_n=inp.x_w_n,
+            q_nw=sim.q_nw,
+            wind_n=sim.wind_n,
+            agl=sim.agl,
+            p_wp_n=sim.p_wp_n,
+            wp_index=wps.index,
+            wp_count=wps.count,
+            p_o_n=inp.p_o_n,
+            p_o_dot_n=inp.p_o_dot_n,
+            obstacle_id=inp.obstacle_id,
+            is_uav=inp.is_uav,
+            valid=inp.valid,
+            in_box=inp.in_box,
+            p_g_n=inp.p_g_n,
+            p_g_dot_n=inp.p_g_dot_n,
+            q_nr=q_nr,
+            w_nr_r=w_nr,
+            Vd=Vd,
+            activity=act,
+            t_frac=np.full(U, float(sim.t[0]) / sc.time_limit),
+            plan=self._plan,
+            delta=sim.delta,
+            nb_rel=nb_rel,
+            nb_mask=nb_mask,
+        )
+
+    def _observations(self) -> dict[str, NDArray]:
+        O = build_observations(self.layout, self._sources(), self._obs_dtype)
+        return {a: O[self._index[a]] for a in self.agents}
+
+    def observe_all(self) -> NDArray:
+        """(U, D) observations of every possible agent (dead ones frozen)."""
+        return build_observations(self.layout, self._sources(), self._obs_dtype)
+
+    # ------------------------------------------------------------------ state
+    def state(self) -> NDArray:
+        """Global state for centralised critics, ``state_space`` shaped: per UAV
+        ``[p_n 2^-10, v_n 2^-6, R_b^n[:, :2], w_nb^b, (p_wp - p_n) 2^-10, alive]``,
+        then ``t / time_limit``."""
+        from uav_subsume_env.rotations import quat_to_matrix
+
+        if not self._was_reset:
+            raise RuntimeError("state() called before reset()")
+        sim, sc = self.sim, self.scenario
+        x = sim.x
+        R = quat_to_matrix(x[:, 6:10])
+        per = np.concatenate(
+            [
+                x[:, 0:3] * 2.0**-10,
+                sim.v_n * 2.0**-6,
+                R[:, :, 0],
+                R[:, :, 1],
+                x[:, 10:13],
+                (sim.p_wp_n - x[:, 0:3]) * 2.0**-10,
+                sim.alive[:, None].astype(np.float64),
+            ],
+            axis=1,
+        )
+        s = np.concatenate([per.ravel(), [float(sim.t[0]) / sc.time_limit]])
+        return s.astype(self._obs_dtype)
+
+    # ------------------------------------------------------------------ render
+    def render(self) -> NDArray[np.uint8] | None:
+        """``rgb_array``: an (H, W, 3) uint8 top view (like the paper's Fig. 2);
+        ``human``: draws it in a matplotlib window and returns None."""
+        if self.render_mode is None:
+            import gymnasium
+
+            gymnasium.logger.warn(
+                "render() called without a render_mode; returning None"
+            )
+            return None
+        from . import render as _r
+
+        if not self._was_reset:
+            raise RuntimeError("render() called before reset()")
+        traj = np.stack(self._traj, axis=0)
+        kw = {
+            "world": self.world,
+            "trajectories": traj,
+            "waypoints": self._wps,
+            "alive": np.asarray(self.sim.alive),
+            "crashed": np.asarray(self.sim.crashed),
+            "names": self.possible_agents,
+            "title": f"{self.scenario.name}  t = {float(self.sim.t[0]):.1f} s",
+        }
+        if self.render_mode == "rgb_array":
+            return _r.top_view_rgb(**kw)
+        self._fig = _r.top_view_human(self._fig, **kw)
+        return None
+
+    def close(self) -> None:
+        """Close the render window, if any."""
+        if self._fig is not None:
+            from . import render as _r
+
+            _r.close(self._fig)
+            self._fig = None
+
+
+def parallel_env(
+    scenario: str | Scenario = "paper", render_mode: str | None = None, **overrides
+) -> UavSubsumeParallelEnv:
+    """The PettingZoo ``ParallelEnv`` for ``scenario`` with field ``overrides``."""
+    return UavSubsumeParallelEnv(scenario, render_mode=render_mode, **overrides)
+
+
+def raw_env(
+    scenario: str | Scenario = "paper", render_mode: str | None = None, **overrides
+):
+    """The AEC form (``parallel_to_aec``), unwrapped."""
+    from pettingzoo.utils.conversions import parallel_to_aec
+
+    return parallel_to_aec(parallel_env(scenario, render_mode=render_mode, **overrides))
+
+
+def env(
+    scenario: str | Scenario = "paper", render_mode: str | None = None, **overrides
+):
+    """The AEC env with PettingZoo's standard ``OrderEnforcingWrapper`` (out-of-Box
+    actions are clipped and counted by the env itself, as in the parallel form)."""
+    from pettingzoo.utils import wrappers
+
+    return wrappers.OrderEnforcingWrapper(
+        raw_env(scenario, render_mode=render_mode, **overrides)
+    )
