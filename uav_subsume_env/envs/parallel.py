@@ -530,6 +530,8 @@ class UavSubsumeParallelEnv(ParallelEnv):
         self._shadow = (out, ref)
 
     def _baseline(self):
+        if self._step_count == 0:  # the simulator still holds the last episode's
+            return None
         if self.scenario.action_mode == "residual":
             out, ref = self.sim.guidance_out, self.sim.reference
             return (out, ref) if out is not None else None

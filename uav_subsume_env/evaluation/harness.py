@@ -1,0 +1,664 @@
+"""Run a policy on a scenario for many seeds, in parallel worker processes.
+
+Two engines fly an episode, with identical results (tested):
+
+* ``"env"``: the PettingZoo env (``uav_subsume_env.parallel_env``) with any
+  :class:`~uav_subsume_env.evaluation.policies.Policy`, one episode at a time;
+* ``"batched"``: for the baseline in the env's ``residual`` action mode (a zero
+  residual *is* the paper's controller, flown by the env's own inner loop), a chunk
+  of episodes runs as E envs of one batched
+  :class:`~uav_subsume_env.envs.core.Simulator`. The start states come from the
+  env's own ``reset(seed)``; the simulator guarantees that env e behaves the same
+  whatever the batch, so each episode is the one the PettingZoo env flies, at a
+  fraction of the cost (numpy call overhead is shared by the batch).
+
+``engine="auto"`` picks ``batched`` when it applies. Episode i uses seed
+``seed + i``; chunks of episodes go to ``workers`` processes (spawn context) and the
+results are put back in episode order, so the output does not depend on the number of
+workers or the chunking.
+
+Samples are recorded every ``record_every`` physics substeps (default 10: the agent
+rate) into :class:`EpisodeRecord` s. The closest approaches (UAV, wall, ground) and
+the collision / arrival events are exact at the physics rate: every substep is seen
+and its minima folded into the next kept sample, and event samples are always kept.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .metrics import SAFETY_LIMITS, EpisodeMetrics, aggregate, episode_metrics
+from .record import EpisodeRecord, RecordBuilder
+
+__all__ = [
+    "EvalSpec",
+    "EvaluationResult",
+    "make_env",
+    "run_episode",
+    "run_episodes",
+    "evaluate",
+    "default_workers",
+]
+
+ProgressFn = Callable[[EpisodeMetrics], None]
+TickFn = Callable[[float], None]  # fraction of a chunk's simulated time done
+
+#: Policy specs that are the zero residual in the env's residual action mode.
+_ZERO_RESIDUAL_SPECS = ("baseline", "zero")
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """What to evaluate (plain data, so that it travels to worker processes).
+
+    Attributes:
+        scenario: registered scenario name.
+        policy: policy spec for :func:`~uav_subsume_env.evaluation.load_policy`.
+        overrides: scenario field overrides (``parallel_env(scenario, **overrides)``).
+        record_every: keep one sample every this many physics substeps.
+        engine: ``"auto"``, ``"env"`` or ``"batched"``.
+    """
+
+    scenario: str = "paper"
+    policy: str = "baseline"
+    overrides: dict[str, Any] = field(default_factory=dict)
+    record_every: int = 10
+    engine: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.engine not in ("auto", "env", "batched"):
+            raise ValueError(
+                f"engine must be 'auto', 'env' or 'batched', got {self.engine!r}"
+            )
+        if int(self.record_every) != self.record_every or self.record_every < 1:
+            raise ValueError(
+                f"record_every must be an integer >= 1, got {self.record_every!r}"
+            )
+
+
+def make_env(spec: EvalSpec) -> Any:
+    """The PettingZoo ParallelEnv of ``spec`` (scenario and overrides)."""
+    import uav_subsume_env
+
+    return uav_subsume_env.parallel_env(spec.scenario, **dict(spec.overrides))
+
+
+def _resolve_engine(spec: EvalSpec, env: Any) -> str:
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    batched_ok = (
+        spec.policy.partition(":")[0] in _ZERO_RESIDUAL_SPECS
+        and not spec.policy.partition(":")[2]
+        and base.scenario.action_mode == "residual"
+    )
+    if spec.engine == "batched" and not batched_ok:
+        raise ValueError(
+            "engine 'batched' flies only the baseline/zero policy in the residual "
+            f"action mode; got policy {spec.policy!r} in mode "
+            f"{base.scenario.action_mode!r} (use engine 'env')"
+        )
+    if spec.engine == "auto":
+        return "batched" if batched_ok else "env"
+    return spec.engine
+
+
+def _world_extras(env: Any) -> dict[str, Any]:
+    world = env.world
+    return {
+        "footprints": tuple(world.footprint(i) for i in range(world.n_buildings)),
+        "tops": np.asarray(world.tops),
+    }
+
+
+def _activity(sim: Any, env: Any) -> np.ndarray:
+    """(n, L) activity of the last substep (the baseline's shadow in other modes)."""
+    out = sim.guidance_out
+    if out is None:
+        shadow = getattr(env, "_shadow", None)
+        out = shadow[0] if shadow else None
+    if out is None:
+        return np.zeros((sim.n, len(sim.layers)), bool)
+    return np.asarray(out.activity, bool)
+
+
+def _sample(
+    sim: Any, env: Any, alive_before: np.ndarray, initial: bool = False
+) -> dict[str, np.ndarray]:
+    """All per-aircraft sample arrays of the simulator's current state, (n, ...).
+
+    The UAV distance is taken among the aircraft alive *before* the substep, so the
+    sample at which two UAVs collide (or one arrives) still has its true distance.
+    ``initial``: the state right after a reset, before any guidance step (the
+    simulator keeps the previous episode's guidance output until the first substep,
+    so activity is reported as all off here).
+    """
+    from uav_subsume_env.world import UrbanMap
+
+    E, U = sim.n_envs, sim.n_uavs
+    p = np.asarray(sim.x[:, 0:3])
+    d_uav = UrbanMap.min_uav_distance(
+        p.reshape(E, U, 3), alive_before.reshape(E, U)
+    ).reshape(-1)
+    return {
+        "p_n": p,
+        "alive": np.asarray(sim.alive),
+        "arrived": np.asarray(sim.arrived),
+        "collision_kind": np.asarray(sim.collision_kind),
+        "uav_distance": d_uav,
+        "wall_clearance": np.asarray(sim.wall_clearance),
+        "agl": np.asarray(sim.agl),
+        "activity": (
+            np.zeros((sim.n, len(sim.layers)), bool) if initial else _activity(sim, env)
+        ),
+        "delta": np.asarray(sim.delta),
+        "Va": np.asarray(sim.air.Va),
+    }
+
+
+class _SubstepTap:
+    """Calls ``hook()`` after every ``sim.substep`` while active (context manager).
+
+    The env's step loop calls ``sim.substep`` once per physics substep; wrapping the
+    bound method on this one simulator instance lets the harness see every substep
+    through the public env API, without changing the env.
+    """
+
+    def __init__(self, sim: Any, hook: Callable[[], None]) -> None:
+        self.sim, self.hook = sim, hook
+
+    def __enter__(self) -> _SubstepTap:
+        original = self.sim.substep
+
+        def substep(*args: Any, **kwargs: Any) -> None:
+            original(*args, **kwargs)
+            self.hook()
+
+        self.sim.substep = substep
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        try:
+            del self.sim.substep  # back to the class's method
+        except AttributeError:
+            pass
+
+
+def _meta(spec: EvalSpec, engine: str, sc: Any) -> dict[str, Any]:
+    return {
+        "policy": spec.policy,
+        "engine": engine,
+        "overrides": _plain(spec.overrides),
+        "start_jitter": list(sc.start_jitter),
+        "turbulence": bool(sc.turbulence),
+        "time_limit": float(sc.time_limit),
+    }
+
+
+def _plain(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, int | float | str | bool) or obj is None:
+        return obj
+    return repr(obj)
+
+
+def _reset_policy(policy: Any, seed: int) -> None:
+    """Call ``policy.reset(seed=seed)``, or ``policy.reset()``, when it exists."""
+    reset = getattr(policy, "reset", None)
+    if not callable(reset):
+        return
+    import inspect
+
+    try:
+        params = inspect.signature(reset).parameters
+    except (TypeError, ValueError):
+        params = {}
+    if "seed" in params or any(p.kind == p.VAR_KEYWORD for p in params.values()):
+        reset(seed=seed)
+    else:
+        reset()
+
+
+def run_episode(
+    env: Any,
+    policy: Any,
+    seed: int,
+    spec: EvalSpec | None = None,
+) -> EpisodeRecord:
+    """Fly one episode in the PettingZoo ``env`` with ``policy``; record it.
+
+    Args:
+        env: a ``uav_subsume_env`` ParallelEnv.
+        policy: object with ``act(observations) -> actions`` (and optional
+            ``reset(seed)``).
+        seed: the episode seed (``env.reset(seed=seed)``).
+        spec: recording options (``record_every``) and metadata; default
+            ``EvalSpec()``.
+
+    Returns:
+        The :class:`EpisodeRecord`.
+    """
+    spec = spec or EvalSpec()
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    obs, _ = env.reset(seed=int(seed))
+    _reset_policy(policy, int(seed))
+    sim = base.sim
+    U = sim.n_uavs
+    builder = RecordBuilder(U, tuple(sim.layers), spec.record_every)
+    state = {"alive": np.array(sim.alive)}
+
+    def add(force: bool = False, initial: bool = False) -> None:
+        s = _sample(sim, base, state["alive"], initial)
+        changed = bool(np.any(s["alive"] != state["alive"]))
+        state["alive"] = np.array(s["alive"])
+        builder.add(float(sim.t[0]), **s, force=force or changed)
+
+    add(force=True, initial=True)
+    with _SubstepTap(sim, add):
+        while env.agents:
+            actions = policy.act(obs)
+            obs, _, _, _, _ = env.step(actions)
+    return builder.build(
+        agents=tuple(base.possible_agents),
+        waypoints_n=np.asarray(base._wps),
+        scenario=base.scenario.name,
+        seed=int(seed),
+        meta=_meta(spec, "env", base.scenario),
+        **_world_extras(base),
+    )
+
+
+def _run_batched_impl(
+    spec: EvalSpec,
+    seeds: Sequence[int],
+    env: Any,
+    progress: ProgressFn | None = None,
+    tick: TickFn | None = None,
+) -> list[EpisodeRecord]:
+    from uav_subsume_env.envs.core import Simulator
+
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    sc = base.scenario
+    E, U = len(seeds), sc.n_uavs
+    # start states exactly as the env draws them (jitter from the seed's stream)
+    x0 = np.empty((E, U, 13))
+    for e, s in enumerate(seeds):
+        base.reset(seed=int(s))
+        x0[e] = np.asarray(base.sim.x).reshape(U, 13)
+    wps = np.asarray(base._wps)  # (U, W, 3)
+    radii = np.asarray(base._radii)  # (W,)
+    W = wps.shape[1]
+    sim = Simulator(base.world, E, U, base.sim_config)
+    # the env spawns (turbulence, jitter) from SeedSequence(seed); turbulence first
+    turb = [np.random.SeedSequence(int(s)).spawn(2)[0] for s in seeds]
+    sim.reset(
+        x0,
+        np.broadcast_to(wps, (E, U, W, 3)),
+        turb,
+        R_sw=np.broadcast_to(radii, (E, U, W)),
+    )
+    R = sim.n_residual_slots
+    residuals = np.zeros((E * U, R, 3)) if R else None
+    n_sub = sc.steps_limit * sc.substeps
+    builders = [RecordBuilder(U, tuple(sim.layers), spec.record_every) for _ in seeds]
+    prev_alive = np.array(sim.alive)
+    running = np.ones(E, bool)
+    records: list[EpisodeRecord | None] = [None] * E
+    meta = _meta(spec, "batched", sc)
+    extras = _world_extras(base)
+
+    def add(final: bool = False, boundary: bool = False, initial: bool = False) -> None:
+        nonlocal prev_alive
+        s = _sample(sim, base, prev_alive, initial)
+        t_env = np.asarray(sim.t)
+        alive = s["alive"].reshape(E, U)
+        changed = np.any(alive != prev_alive.reshape(E, U), axis=1)
+        for e in np.flatnonzero(running):
+            sl = slice(e * U, (e + 1) * U)
+            builders[e].add(
+                float(t_env[e]),
+                **{k: v[sl] for k, v in s.items()},
+                force=bool(changed[e] or final),
+            )
+        prev_alive = np.array(s["alive"])
+        # like the env, an episode ends at an agent-step boundary
+        done = running & ((~alive.any(axis=1) & boundary) | final)
+        for e in np.flatnonzero(done):
+            records[e] = builders[e].build(
+                agents=tuple(sc.agents),
+                waypoints_n=wps,
+                scenario=sc.name,
+                seed=int(seeds[e]),
+                meta=dict(meta),
+                **extras,
+            )
+            running[e] = False
+            builders[e] = None  # type: ignore[call-overload]
+            if progress is not None:
+                progress(episode_metrics(records[e]))
+
+    add(initial=True)
+    for k in range(n_sub):
+        sim.substep(residuals=residuals)
+        add(final=k == n_sub - 1, boundary=(k + 1) % sc.substeps == 0)
+        if not running.any():
+            break
+        if tick is not None and k % 500 == 499:
+            tick((k + 1) / n_sub)
+    return [r for r in records if r is not None]
+
+
+def run_episodes(
+    spec: EvalSpec,
+    seeds: Sequence[int],
+    progress: ProgressFn | None = None,
+    tick: TickFn | None = None,
+) -> list[EpisodeRecord]:
+    """Fly the episodes of ``seeds`` in this process, in order.
+
+    Args:
+        spec: scenario, policy, overrides and engine.
+        seeds: one seed per episode.
+        progress: called with each episode's metrics as it finishes (the batched
+            engine finishes episodes out of order).
+        tick: called now and then with the fraction of the work done (0 to 1).
+
+    Returns:
+        One :class:`EpisodeRecord` per seed, in ``seeds`` order.
+    """
+    from .policies import load_policy
+
+    env = make_env(spec)
+    engine = _resolve_engine(spec, env)
+    if engine == "batched":
+        recs = _run_batched_impl(spec, list(seeds), env, progress, tick)
+        by_seed = {r.seed: r for r in recs}
+        return [by_seed[int(s)] for s in seeds]
+    policy = load_policy(spec.policy, env)
+    out = []
+    for i, s in enumerate(seeds):
+        rec = run_episode(env, policy, int(s), spec)
+        out.append(rec)
+        if progress is not None:
+            progress(episode_metrics(rec))
+        if tick is not None:
+            tick((i + 1) / len(seeds))
+    env.close()
+    return out
+
+
+# ---------------------------------------------------------------------- workers
+
+
+def _chunk_worker(
+    spec: EvalSpec, seeds: list[int], keep_records: bool, queue: Any, chunk: int
+) -> tuple[list[EpisodeMetrics], list[EpisodeRecord] | None]:
+    """Worker entry: fly ``seeds``; send progress messages to ``queue``."""
+
+    def progress(m: EpisodeMetrics) -> None:
+        queue.put(("done", chunk, bool(m.success)))
+
+    def tick(frac: float) -> None:
+        queue.put(("tick", chunk, float(frac)))
+
+    recs = run_episodes(spec, seeds, progress, tick)
+    mets = [episode_metrics(r) for r in recs]
+    return mets, (recs if keep_records else None)
+
+
+def default_workers() -> int:
+    """All cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class _Progress:
+    """Episodes done, success so far and ETA: tqdm when present, else a stderr line.
+
+    The ETA comes from the share of simulated time done in each chunk, since the
+    batched engine finishes most of a chunk's episodes near its end.
+    """
+
+    def __init__(self, sizes: Sequence[int], enabled: bool, desc: str) -> None:
+        self.sizes = list(sizes)
+        self.total = sum(self.sizes)
+        self.frac = [0.0] * len(self.sizes)
+        self.enabled, self.done, self.ok = enabled, 0, 0
+        self.t0 = time.monotonic()
+        self.bar = None
+        if enabled:
+            try:
+                from tqdm import tqdm
+
+                self.bar = tqdm(
+                    total=self.total,
+                    desc=desc,
+                    unit="ep",
+                    file=sys.stderr,
+                    dynamic_ncols=True,
+                    bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} episodes "
+                    "[{elapsed}{postfix}]",
+                )
+            except ImportError:
+                self.bar = None
+
+    def _eta(self) -> str:
+        work = sum(f * n for f, n in zip(self.frac, self.sizes)) / max(self.total, 1)
+        work = max(work, self.done / max(self.total, 1))
+        if work <= 0:
+            return "?"
+        left = (time.monotonic() - self.t0) * (1.0 - work) / work
+        return f"{int(left // 60)}:{int(left % 60):02d}"
+
+    def _show(self, advance: int) -> None:
+        if not self.enabled:
+            return
+        text = f"success {self.ok}/{self.done}, ETA {self._eta()}"
+        if self.bar is not None:
+            self.bar.set_postfix_str(text, refresh=False)
+            self.bar.update(advance)
+            if not advance:
+                self.bar.refresh()
+            return
+        print(
+            f"\r{self.done}/{self.total} episodes, {text}   ",
+            end="" if self.done < self.total else "\n",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def update(self, success: bool, chunk: int | None = None) -> None:
+        """One episode finished."""
+        self.done += 1
+        self.ok += bool(success)
+        self._show(1)
+
+    def tick(self, chunk: int, frac: float) -> None:
+        """Chunk ``chunk`` has done ``frac`` of its work."""
+        self.frac[chunk] = max(self.frac[chunk], float(frac))
+        self._show(0)
+
+    def message(self, msg: tuple) -> None:
+        """Handle a worker message ``("done", chunk, ok)`` or ``("tick", chunk, f)``."""
+        kind, chunk, value = msg
+        if kind == "done":
+            self.update(bool(value), chunk)
+        else:
+            self.tick(chunk, value)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+@dataclass
+class EvaluationResult:
+    """Per-episode metrics (episode order), their aggregate and the run's config."""
+
+    config: dict[str, Any]
+    episodes: list[EpisodeMetrics]
+    summary: dict[str, Any]
+    records: list[EpisodeRecord] | None = None
+    wall_time: float = 0.0
+
+    def table(self, title: str = "") -> str:
+        """The aggregate as a printable table."""
+        from .report import format_table
+
+        return format_table(self.summary, title)
+
+    def write(self, out_dir: str | Path) -> dict[str, Path]:
+        """Write ``summary.json``, ``uavs.csv`` and ``episodes.csv``; return paths."""
+        from .report import write_results
+
+        cfg = dict(self.config, wall_time_s=round(self.wall_time, 2))
+        return write_results(out_dir, self.summary, self.episodes, cfg)
+
+
+def _chunks(seeds: list[int], size: int) -> list[list[int]]:
+    return [seeds[i : i + size] for i in range(0, len(seeds), size)]
+
+
+def evaluate(
+    scenario: str = "paper",
+    policy: str = "baseline",
+    episodes: int = 50,
+    seed: int = 0,
+    workers: int | None = None,
+    jitter: tuple[float, float, float] | None = None,
+    overrides: dict[str, Any] | None = None,
+    engine: str = "auto",
+    chunk_size: int | None = None,
+    record_every: int = 10,
+    progress: bool = True,
+    keep_records: bool = False,
+) -> EvaluationResult:
+    """Evaluate ``policy`` on ``scenario`` over ``episodes`` seeds.
+
+    Args:
+        scenario: registered scenario name (``uav_subsume_env.list_scenarios()``).
+        policy: policy spec (``"baseline"``, ``"zero"``, ``"name:arg"``).
+        episodes: number of episodes; episode i uses seed ``seed + i`` (the seed
+            drives the turbulence and, when on, the start jitter).
+        seed: first seed (>= 0).
+        workers: worker processes (default all cores; 1 runs in this process).
+        jitter: start jitter ``(position m, altitude m, heading rad)`` half-widths;
+            None keeps the scenario's.
+        overrides: more scenario field overrides (e.g. ``{"time_limit": 5.0}``).
+        engine: ``"auto"``, ``"env"`` or ``"batched"`` (see the module docstring).
+        chunk_size: episodes per worker task (default: balanced over the workers;
+            at most 25 for the batched engine).
+        record_every: sample every this many physics substeps.
+        progress: show a progress bar on stderr.
+        keep_records: also return the :class:`EpisodeRecord` s (memory!).
+
+    Returns:
+        :class:`EvaluationResult` with metrics in episode order.
+    """
+    if isinstance(episodes, bool) or int(episodes) != episodes or episodes < 1:
+        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    ov = dict(overrides or {})
+    if jitter is not None:
+        j = tuple(float(v) for v in jitter)
+        if len(j) != 3 or any(not math.isfinite(v) or v < 0 for v in j):
+            raise ValueError(
+                f"jitter must be 3 finite numbers >= 0 (m, m, rad), got {jitter!r}"
+            )
+        ov["start_jitter"] = j
+    spec = EvalSpec(scenario, policy, ov, record_every, engine)
+    # fail fast, in this process, on a bad scenario / override / policy
+    env = make_env(spec)
+    engine_used = _resolve_engine(spec, env)
+    if engine_used == "env":
+        from .policies import load_policy
+
+        load_policy(policy, env)
+    env.close()
+
+    n_workers = default_workers() if workers is None else int(workers)
+    if n_workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers!r}")
+    seeds = [int(seed) + i for i in range(int(episodes))]
+    n_workers = min(n_workers, len(seeds))
+    if chunk_size is None:
+        per = math.ceil(len(seeds) / n_workers)
+        if engine_used == "env":
+            per = math.ceil(len(seeds) / (4 * n_workers))  # balance the load
+        chunk_size = max(1, min(per, 25))
+    chunks = _chunks(seeds, int(chunk_size))
+
+    bar = _Progress([len(c) for c in chunks], progress, f"{scenario}/{policy}")
+    t0 = time.monotonic()
+    results: dict[int, tuple] = {}
+    try:
+        if n_workers == 1:
+            for i, ch in enumerate(chunks):
+                recs = run_episodes(
+                    spec,
+                    ch,
+                    lambda m: bar.update(m.success),
+                    lambda f, i=i: bar.tick(i, f),
+                )
+                results[i] = (
+                    [episode_metrics(r) for r in recs],
+                    recs if keep_records else None,
+                )
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Manager() as manager:
+                queue = manager.Queue()
+                with ProcessPoolExecutor(n_workers, mp_context=ctx) as pool:
+                    futs = {
+                        pool.submit(_chunk_worker, spec, ch, keep_records, queue, i): i
+                        for i, ch in enumerate(chunks)
+                    }
+                    pending = set(futs)
+                    while pending:
+                        finished, pending = wait(
+                            pending, timeout=0.5, return_when=FIRST_COMPLETED
+                        )
+                        while not queue.empty():
+                            bar.message(queue.get())
+                        for f in finished:
+                            results[futs[f]] = f.result()
+                    while not queue.empty():
+                        bar.message(queue.get())
+    finally:
+        bar.close()
+    wall = time.monotonic() - t0
+    mets = [m for i in range(len(chunks)) for m in results[i][0]]
+    recs = (
+        [r for i in range(len(chunks)) for r in results[i][1]] if keep_records else None
+    )
+    config = {
+        "scenario": scenario,
+        "policy": policy,
+        "episodes": int(episodes),
+        "seed": int(seed),
+        "seeds": f"{seeds[0]}..{seeds[-1]}",
+        "workers": n_workers,
+        "engine": engine_used,
+        "chunk_size": int(chunk_size),
+        "record_every": int(record_every),
+        "overrides": _plain(ov),
+        "safety_limits": asdict(SAFETY_LIMITS),
+    }
+    return EvaluationResult(config, mets, aggregate(mets), recs, wall)
