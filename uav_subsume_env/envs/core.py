@@ -54,7 +54,7 @@ from uav_subsume_env.dynamics import fixedwing as fw
 from uav_subsume_env.dynamics.airframe import AEROSONDE_50, Airframe
 from uav_subsume_env.dynamics.autopilot import Autopilot, AutopilotGains
 from uav_subsume_env.dynamics.wind import DRYDEN_SIMULINK, DrydenConfig, Wind
-from uav_subsume_env.guidance.governor import Reference, ReferenceGovernor
+from uav_subsume_env.guidance.governor import Reference, ReferenceGovernor, _qrot
 from uav_subsume_env.guidance.subsumption import (
     DEFAULT_LAYERS,
     GuidanceOutput,
@@ -64,10 +64,11 @@ from uav_subsume_env.guidance.subsumption import (
 from uav_subsume_env.guidance.tasks import (
     GuidanceConfig,
     GuidanceInput,
+    _cols,
+    _stack,
     waypoint_switch,
     waypoint_target,
 )
-from uav_subsume_env.rotations import quat_rotate
 from uav_subsume_env.world.urban import (
     COLLISION_NONE,
     DetectionBox,
@@ -587,7 +588,7 @@ class Simulator:
         E, U, n = self.n_envs, self.n_uavs, self.n
         x, wind_n, alive = self._x, self._wind_n, self._alive
         p_n = x[:, 0:3]
-        v_n = quat_rotate(x[:, 6:10], x[:, 3:6])
+        v_n = _stack(_qrot(_cols(x[:, 6:10]), _cols(x[:, 3:6])))  # quat_rotate
         air = fw.air_data(x, wind_n)
         vr_n = v_n - wind_n
         x_w_n = vr_n / np.maximum(air.Va, 1e-9)[:, None]
@@ -600,7 +601,6 @@ class Simulator:
         ids = np.full((n, Kp), -1, np.int64)
         is_uav = np.zeros((n, Kp), bool)
         valid = np.zeros((n, Kp), bool)
-        in_box = np.zeros((n, Kp), bool)
         p_o[:] = p_n[:, None, :]
         latch = self.guidance.state.collision
         if self._has_buildings:
@@ -609,15 +609,11 @@ class Simulator:
             p_o_dot[:, :K] = det.p_o_dot_n
             ids[:, :K] = det.index
             valid[:, :K] = det.valid & alive[:, None]
-            in_box[:, :K] = valid[:, :K]
             # the latched building, kept visible after it leaves the box
             lb = latch.obstacle_id
-            need = (
-                alive
-                & (lb >= 0)
-                & ~latch.is_uav
-                & ~np.any(det.index == lb[:, None], axis=1)
-            )
+            need = alive & (lb >= 0) & ~latch.is_uav
+            if need.any():
+                need &= ~np.any(det.index == lb[:, None], axis=1)
             rows = np.flatnonzero(need)
             if rows.size:
                 pp, pd, _ = self.world.building_points(p_n[rows], lb[rows], v_n[rows])
@@ -653,7 +649,10 @@ class Simulator:
             ids[:, s0:] = np.where(ok, sel, -1)
             is_uav[:, s0:] = True
             valid[:, s0:] = ok
-            in_box[:, s0:] = ok
+        # in the box: the detected slots, not the latched building's extra slot
+        in_box = valid.copy()
+        if self._has_buildings:
+            in_box[:, K] = False
         inp = GuidanceInput(
             p_n=p_n,
             v_n=v_n,

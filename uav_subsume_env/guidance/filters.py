@@ -19,6 +19,7 @@ this step: they are set to ``x_f = u``, ``x_f' = 0`` (§6.8) instead of stepping
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -51,6 +52,7 @@ class FilterState(NamedTuple):
         return cls(np.zeros(shape + (m,)), np.zeros(shape + (m,)), np.ones(shape, bool))
 
 
+@functools.lru_cache(maxsize=256)
 def filter_coefficients(
     omega_f: float, dt: float, zeta: float = 1.0, method: str = "exact"
 ) -> tuple[float, float, float, float, float, float]:

@@ -27,16 +27,11 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uav_subsume_env.rotations import (
-    mat_vec,
-    quat_from_matrix,
-    quat_make_continuous,
-    quat_rotate,
-)
+from uav_subsume_env.rotations import quat_make_continuous
 
 from .filters import FilterState, filter_step
 from .subsumption import GuidanceOutput
-from .tasks import GuidanceConfig, GuidanceInput
+from .tasks import GuidanceConfig, GuidanceInput, _cols, _cross, _stack, _vnorm
 
 __all__ = ["Reference", "ReferenceGovernor"]
 
@@ -78,6 +73,34 @@ class Reference(NamedTuple):
     def w_dot(self) -> FloatArray:
         """Alias of ``w_nr_r_dot``."""
         return self.w_nr_r_dot
+
+
+def _qrot(q: tuple, v: tuple) -> tuple:
+    """``quat_rotate(q, v)`` on component tuples (same operations as np.cross)."""
+    eps = q[1:]
+    t = tuple(2.0 * c for c in _cross(eps, v))
+    u = _cross(eps, t)
+    return tuple((v[i] + q[0] * t[i]) + u[i] for i in range(3))
+
+
+def _shepperd(x: tuple, y: tuple, z: tuple) -> FloatArray:
+    """``quat_from_matrix`` of R = [x y z] (columns), (n, 4)."""
+    m00, m11, m22 = x[0], y[1], z[2]
+    r21_12, r02_20, r10_01 = y[2] - z[1], z[0] - x[2], x[1] - y[0]
+    r01p, r02p, r12p = y[0] + x[1], z[0] + x[2], z[1] + y[2]
+    tr = m00 + m11 + m22
+    cand = np.array(
+        (
+            1.0 + tr, r21_12, r02_20, r10_01,
+            r21_12, 1.0 + m00 - m11 - m22, r01p, r02p,
+            r02_20, r01p, 1.0 - m00 + m11 - m22, r12p,
+            r10_01, r02p, r12p, 1.0 - m00 - m11 + m22,
+        )
+    ).reshape(4, 4, -1)  # fmt: skip
+    k = np.argmax(np.array((tr, m00, m11, m22)), axis=0)
+    q = cand[k, :, np.arange(len(k))]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0.0, -q, q)
 
 
 def _wrap(a: FloatArray) -> FloatArray:
@@ -133,34 +156,42 @@ class ReferenceGovernor:
         cfg, gc = self.config, self.config.governor
         dt = float(inp.dt)
         q_nd, w_nd_d = np.asarray(out.q_nd), np.asarray(out.w_nd_d)
-        x_d = quat_rotate(q_nd, _E1)  # 1. target direction x_d = R_d^n e1
+        qd = _cols(q_nd)
+        x_d = _qrot(qd, (1.0, 0.0, 0.0))  # 1. target direction x_d = R_d^n e1
         if cfg.paper_literal:
-            chi_d = np.arctan2(x_d[:, 1], x_d[:, 0])
-            gam_d = np.arcsin(np.clip(-x_d[:, 2], -1.0, 1.0))
+            chi_d = np.arctan2(x_d[1], x_d[0])
+            gam_d = np.arcsin(np.clip(-x_d[2], -1.0, 1.0))
             self.init = np.zeros(self.n, bool)
             return Reference(
                 q_nd, w_nd_d, np.asarray(out.w_nd_d_dot), chi_d, gam_d, np.zeros(self.n)
             )
         Va = np.maximum(np.asarray(inp.Va, np.float64), gc.Va_min)
         # 6. initialise from the current x_w
-        x_w = np.asarray(inp.x_w_n, np.float64)
-        x_w = x_w / np.maximum(np.linalg.norm(x_w, axis=-1, keepdims=True), 1e-12)
+        xw = _cols(np.asarray(inp.x_w_n, np.float64))
+        nxw = np.maximum(_vnorm(xw), 1e-12)
         ini = self.init
-        chi_r = np.where(ini, np.arctan2(x_w[:, 1], x_w[:, 0]), self.chi)
-        gam_r = np.where(
-            ini,
-            np.clip(np.arcsin(np.clip(-x_w[:, 2], -1, 1)), -gc.gamma_max, gc.gamma_max),
-            self.gamma,
-        )
+        if ini.any():
+            chi_r = np.where(ini, np.arctan2(xw[1] / nxw, xw[0] / nxw), self.chi)
+            gam_r = np.where(
+                ini,
+                np.clip(
+                    np.arcsin(np.clip(-(xw[2] / nxw), -1, 1)),
+                    -gc.gamma_max,
+                    gc.gamma_max,
+                ),
+                self.gamma,
+            )
+        else:
+            chi_r, gam_r = self.chi, self.gamma
 
-        xN, xE, xD = x_d[:, 0], x_d[:, 1], x_d[:, 2]
+        xN, xE, xD = x_d
         chi_d = np.arctan2(xE, xN)
         gam_d = np.clip(np.arcsin(np.clip(-xD, -1.0, 1.0)), -gc.gamma_max, gc.gamma_max)
         # feedforward: x_d_dot = (R_d^n w_nd^d) x x_d
-        xdot = np.cross(quat_rotate(q_nd, w_nd_d), x_d)
+        xdot = _cross(_qrot(qd, _cols(w_nd_d)), x_d)
         hor2 = np.maximum(xN * xN + xE * xE, 1e-6)
-        chi_dot_ff = (xN * xdot[:, 1] - xE * xdot[:, 0]) / hor2
-        gam_dot_ff = -xdot[:, 2] / np.sqrt(hor2)
+        chi_dot_ff = (xN * xdot[1] - xE * xdot[0]) / hor2
+        gam_dot_ff = -xdot[2] / np.sqrt(hor2)
 
         # 2. rates, course and flight path separately (no split-S)
         dchi = _wrap(chi_d - chi_r)
@@ -185,18 +216,21 @@ class ReferenceGovernor:
 
         # 3. reference axes
         cg, sg, cc, sc = np.cos(gam_r), np.sin(gam_r), np.cos(chi_r), np.sin(chi_r)
-        x_r = np.stack((cg * cc, cg * sc, -sg), -1)
-        y_h = np.stack((-sc, cc, np.zeros_like(sc)), -1)
-        z_h = np.cross(x_r, y_h)
+        zero = np.zeros_like(sc)
+        x_r = (cg * cc, cg * sc, -sg)
+        y_h = (-sc, cc, zero)
+        z_h = _cross(x_r, y_h)
         # 4. bank from the required specific force
-        a = Va[:, None] * (
-            chi_dot[:, None] * cg[:, None] * y_h - gam_dot[:, None] * z_h
+        cdc = chi_dot * cg
+        g = gc.g
+        f = tuple(
+            Va * (cdc * y_h[i] - gam_dot * z_h[i]) - g * (_E3[i] - x_r[i] * x_r[2])
+            for i in range(3)
         )
-        g_perp = gc.g * (_E3 - x_r * x_r[:, 2:3])
-        f = a - g_perp
-        fy, fz = np.sum(f * y_h, -1), np.sum(f * z_h, -1)
+        fy = (f[0] * y_h[0] + f[1] * y_h[1]) + f[2] * y_h[2]
+        fz = (f[0] * z_h[0] + f[1] * z_h[1]) + f[2] * z_h[2]
         mu = np.clip(np.arctan2(fy, -fz), -gc.mu_max, gc.mu_max)
-        mu = np.where(np.linalg.norm(f, axis=-1) < gc.f_min, self.mu_cmd, mu)
+        mu = np.where(_vnorm(f) < gc.f_min, self.mu_cmd, mu)
         mu_filt = filter_step(
             self.mu_filt,
             mu[:, None],
@@ -206,15 +240,19 @@ class ReferenceGovernor:
             cfg.filter_method,
         )  # §6.8, omega_f = 5
         mu_f, mu_dot = mu_filt.x[:, 0], mu_filt.x_dot[:, 0]
-        cm, sm = np.cos(mu_f)[:, None], np.sin(mu_f)[:, None]
-        z_r = cm * z_h - sm * y_h
-        y_r = np.cross(z_r, x_r)
+        cm, sm = np.cos(mu_f), np.sin(mu_f)
+        z_r = tuple(cm * z_h[i] - sm * y_h[i] for i in range(3))
+        y_r = _cross(z_r, x_r)
         # 5. q_nr by Shepperd's method, sign-continuous
-        R_r_n = np.stack((x_r, y_r, z_r), axis=-1)  # columns x_r, y_r, z_r
-        q_nr = quat_from_matrix(R_r_n)
+        q_nr = _shepperd(x_r, y_r, z_r)
         q_nr = np.where(ini[:, None], q_nr, quat_make_continuous(q_nr, self.q_prev))
-        w_nr_n = chi_dot[:, None] * _E3 + gam_dot[:, None] * y_h + mu_dot[:, None] * x_r
-        w_nr_r = mat_vec(np.swapaxes(R_r_n, -1, -2), w_nr_n)
+        w_nr_n = tuple(
+            (chi_dot * _E3[i] + gam_dot * y_h[i]) + mu_dot * x_r[i] for i in range(3)
+        )
+        w_nr_r = _stack(
+            [(a[0] * w_nr_n[0] + a[1] * w_nr_n[1]) + a[2] * w_nr_n[2]
+             for a in (x_r, y_r, z_r)]
+        )  # fmt: skip
         w_filt = filter_step(
             self.w_filt,
             w_nr_r,

@@ -61,6 +61,11 @@ from .tasks import (
     LayerOutput,
     ResidualState,
     WaypointState,
+    _cols,
+    _mv_t,
+    _q2m,
+    _qmul,
+    _stack,
     collision_task,
     ground_task,
     residual_task,
@@ -347,8 +352,11 @@ def compose(
     ground_on, wind_filt = state.ground_active, state.wind_filter
 
     frame = Frame.ned(n)  # start in n: q = identity, w = 0
-    acts, qls, wls, qfs, wfs = [], [], [], [], []
-    for name in layers:
+    L = len(layers)
+    acts = np.empty((n, L), bool)
+    qls, wls = np.empty((n, L, 4)), np.empty((n, L, 3))
+    qfs, wfs = np.empty((n, L, 4)), np.empty((n, L, 3))
+    for i, name in enumerate(layers):
         if name == "waypoint":
             wps = waypoint_switch(wps, inp.p_n)
             out = waypoint_task(
@@ -371,20 +379,20 @@ def compose(
                 res_in[name], res_state[name], inp.dt, config
             )
         frame = _append(frame, out)
-        acts.append(out.active)
-        qls.append(out.q)
-        wls.append(out.w)
-        qfs.append(frame.q_na)
-        wfs.append(frame.w_na_a)
+        acts[:, i] = out.active
+        qls[:, i] = out.q
+        wls[:, i] = out.w
+        qfs[:, i] = frame.q_na
+        wfs[:, i] = frame.w_na_a
 
     result = ComposeResult(
         q_nd=frame.q_na,
         w_nd_d=frame.w_na_a,
-        activity=np.stack(acts, axis=1),
-        q_layers=np.stack(qls, axis=1),
-        w_layers=np.stack(wls, axis=1),
-        q_frames=np.stack(qfs, axis=1),
-        w_frames=np.stack(wfs, axis=1),
+        activity=acts,
+        q_layers=qls,
+        w_layers=wls,
+        q_frames=qfs,
+        w_frames=wfs,
     )
     new_state = state._replace(
         waypoint=wps,
@@ -403,10 +411,16 @@ def _append(frame: Frame, out: LayerOutput) -> Frame:
     w_{n,new}^{new} = R_a^{new} w_{n,a}^a + w_{a,new}^{new}
     (the recursive form of eq. 19: R_e^d = R_c^d R_e^c, ...).
     """
-    act = out.active[:, None]
-    q = np.where(act, quat_multiply(frame.q_na, out.q), frame.q_na)  # eq. 18
-    R_a_new = np.swapaxes(quat_to_matrix(out.q), -1, -2)
-    w = np.where(act, mat_vec(R_a_new, frame.w_na_a) + out.w, frame.w_na_a)  # eq. 19
+    act = out.active
+    if not act.any():  # the layer changes nothing (np.where would pick frame)
+        return frame
+    q_na, w_na = frame.q_na, frame.w_na_a
+    qb = _cols(out.q)
+    q = np.where(act[:, None], _stack(_qmul(_cols(q_na), qb)), q_na)  # eq. 18
+    mv = _mv_t(_q2m(qb), _cols(w_na))  # R_a^new w_na^a
+    ow = _cols(out.w)
+    w_new = _stack((mv[0] + ow[0], mv[1] + ow[1], mv[2] + ow[2]))
+    w = np.where(act[:, None], w_new, w_na)  # eq. 19
     return Frame(q, w)
 
 

@@ -398,6 +398,186 @@ def _identity_where(active: BoolArray, q: FloatArray, w: FloatArray) -> LayerOut
     return LayerOutput(q, w, active)
 
 
+def _inactive(n: int) -> LayerOutput:
+    """Identity, zero rate, nowhere active (what ``_identity_where`` gives for none)."""
+    q = np.zeros((n, 4))
+    q[:, 0] = 1.0
+    return LayerOutput(q, np.zeros((n, 3)), np.zeros(n, bool))
+
+
+# Component-wise kernels of the hot path. Vectors and quaternions are tuples of (n,)
+# arrays, matrices 9-tuples in row-major order. Each reproduces, operation for
+# operation, what the ``rotations`` helpers (``np.cross``, ``np.einsum``, ...) compute,
+# so results are bit for bit the same (up to the sign of exact zeros), without their
+# per-call overhead. ``np.einsum`` sums a length-3 contraction as (p0 + p1) + p2 when
+# the contracted axis is strided (a transposed matrix) and as (p0 + p2) + p1 when it is
+# contiguous: ``_mv_t`` and ``_mv_c`` follow those two orders.
+
+
+def _cols(a: FloatArray) -> tuple[FloatArray, ...]:
+    if a.shape[1] == 3:
+        return a[:, 0], a[:, 1], a[:, 2]
+    if a.shape[1] == 4:
+        return a[:, 0], a[:, 1], a[:, 2], a[:, 3]
+    return tuple(a[:, i] for i in range(a.shape[1]))
+
+
+def _stack(cols: tuple) -> FloatArray:
+    """(n, k) C-contiguous array of k component arrays (``np.stack(cols, -1)``)."""
+    out = np.empty((len(cols[0]), len(cols)))
+    for i, c in enumerate(cols):
+        out[:, i] = c
+    return out
+
+
+def _q2m(q: tuple) -> tuple:
+    """``quat_to_matrix`` as a row-major 9-tuple (``q_ab`` -> R_b_a)."""
+    w, x, y, z = q
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    return (
+        1.0 - 2.0 * (yy + zz),
+        2.0 * (xy - wz),
+        2.0 * (xz + wy),
+        2.0 * (xy + wz),
+        1.0 - 2.0 * (xx + zz),
+        2.0 * (yz - wx),
+        2.0 * (xz - wy),
+        2.0 * (yz + wx),
+        1.0 - 2.0 * (xx + yy),
+    )
+
+
+def _m_array(R: tuple) -> FloatArray:
+    """(n, 3, 3) C-contiguous array of a 9-tuple."""
+    return _stack(R).reshape(-1, 3, 3)
+
+
+def _mv_t(R: tuple, v: tuple) -> tuple:
+    """``mat_vec(R^T, v)`` (R^T a transposed view: strided einsum order)."""
+    v0, v1, v2 = v
+    return (
+        (R[0] * v0 + R[3] * v1) + R[6] * v2,
+        (R[1] * v0 + R[4] * v1) + R[7] * v2,
+        (R[2] * v0 + R[5] * v1) + R[8] * v2,
+    )
+
+
+def _mv_c(M: FloatArray, v: tuple) -> tuple:
+    """``mat_vec(M, v)``, M a C-contiguous (n, 3, 3) array (contiguous einsum order)."""
+    v0, v1, v2 = v
+    return tuple(
+        (M[:, i, 0] * v0 + M[:, i, 2] * v2) + M[:, i, 1] * v1 for i in range(3)
+    )
+
+
+def _cross(a: tuple, b: tuple) -> tuple:
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return (a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0)
+
+
+def _qmul(a: tuple, b: tuple) -> tuple:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return (
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    )
+
+
+def _vnorm(v: tuple) -> FloatArray:
+    r = v[0] * v[0]
+    for c in v[1:]:
+        r = r + c * c
+    return np.sqrt(r)
+
+
+def _q_from_two(a: tuple, b: tuple, fallback: FloatArray) -> tuple:
+    """``quat_from_two_vectors(a, b, fallback)`` (default ``min_norm``) as a 4-tuple.
+
+    The rare anti-parallel case is handed to the reference implementation.
+    """
+    na, nb = _vnorm(a), _vnorm(b)
+    tiny = (na < 1e-12) | (nb < 1e-12)
+    sa = np.where(tiny, 1.0, na)
+    sb = np.where(tiny, 1.0, nb)
+    ua = (a[0] / sa, a[1] / sa, a[2] / sa)
+    ub = (b[0] / sb, b[1] / sb, b[2] / sb)
+    d = (ua[0] * ub[0] + ua[1] * ub[1]) + ua[2] * ub[2]
+    q = (1.0 + d,) + _cross(ua, ub)
+    qn = _vnorm(q)
+    if np.any(qn < 1e-7):
+        out = quat_from_two_vectors(
+            np.stack(np.broadcast_arrays(*a), -1),
+            np.stack(np.broadcast_arrays(*b), -1),
+            fallback,
+        )
+        return _cols(out)
+    q = tuple(c / qn for c in q)
+    if tiny.any():
+        q = tuple(np.where(tiny, e, c) for e, c in zip(IDENTITY, q))
+    return q
+
+
+def _pinv_apply(axis: int, s: FloatArray, inner: tuple, min_norm: float) -> tuple:
+    """``mat_vec(skew_pinv(x), inner)`` for x = s e_axis (one non-zero component)."""
+    n2 = np.maximum(s * s, min_norm * min_norm)
+    i0, i1, i2 = inner
+    z = np.zeros_like(s)
+    if axis == 0:  # x = (s, 0, 0): S+ = [[0,0,0],[0,0,s],[0,-s,0]] / n2
+        return (z, (s / n2) * i2, (-s / n2) * i1)
+    if axis == 1:  # x = (0, s, 0)
+        return ((-s / n2) * i2, z, (s / n2) * i0)
+    return ((s / n2) * i1, (-s / n2) * i0, z)  # x = (0, 0, s)
+
+
+class _FrameMats(NamedTuple):
+    """The frame a of a layer, precomputed once: R_a^n, its x axis, R_n^a."""
+
+    q: tuple  # q_na components
+    w: tuple  # w_na^a components
+    R: tuple  # R_a^n = quat_to_matrix(q_na), row-major 9-tuple
+    R_n_a: FloatArray  # (n, 3, 3) transposed view, as ``_frame_mats`` gives
+
+
+def _frame_ctx(frame: Frame) -> _FrameMats:
+    q = _cols(np.asarray(frame.q_na, np.float64))
+    R = _q2m(q)
+    return _FrameMats(
+        q, _cols(np.asarray(frame.w_na_a, np.float64)), R, _transpose(_m_array(R))
+    )
+
+
+def _los_rate_axis(
+    axis: int,
+    s: FloatArray,
+    Rq: tuple,
+    R_n_new: FloatArray,
+    fm: _FrameMats,
+    x_a: tuple,
+    x_dot_n: tuple,
+    min_norm: float,
+) -> tuple:
+    """:func:`los_rate` for ``x_new = s e_axis``, ``R_a_new = Rq^T``."""
+    cw = _cross(fm.w, x_a)
+    t1 = _mv_t(Rq, cw)
+    t2 = _mv_c(R_n_new, x_dot_n)
+    inner = (t1[0] - t2[0], t1[1] - t2[1], t1[2] - t2[2])
+    return _pinv_apply(axis, s, inner, min_norm)
+
+
+def _layer(active: BoolArray, q: tuple, w: tuple) -> LayerOutput:
+    """``_identity_where`` from component tuples."""
+    a = active[:, None]
+    q = np.where(a, _stack(q), IDENTITY)
+    w = np.where(a, _stack(w), 0.0)
+    return LayerOutput(q, w, active)
+
+
 def los_rate(
     x_new: FloatArray,
     R_a_new: FloatArray,
@@ -453,8 +633,9 @@ def waypoint_switch(state: WaypointState, p_n: FloatArray) -> WaypointState:
         The new state.
     """
     idx = state.index
-    p_wp_n = np.take_along_axis(state.waypoints_n, idx[:, None, None], 1)[:, 0]
-    r_sw = np.take_along_axis(state.R_sw, idx[:, None], 1)[:, 0]
+    r = np.arange(len(idx))
+    p_wp_n = state.waypoints_n[r, idx]
+    r_sw = state.R_sw[r, idx]
     reached = (state.count > 0) & ~state.arrived & (_norm(p_wp_n - p_n) < r_sw)
     last = idx >= state.count - 1
     return state._replace(
@@ -465,7 +646,7 @@ def waypoint_switch(state: WaypointState, p_n: FloatArray) -> WaypointState:
 
 def waypoint_target(state: WaypointState) -> FloatArray:
     """(n, 3) the current waypoint p_wp^n [m]."""
-    return np.take_along_axis(state.waypoints_n, state.index[:, None, None], 1)[:, 0]
+    return state.waypoints_n[np.arange(len(state.index)), state.index]
 
 
 def _roll_free_quat(e_a: FloatArray) -> FloatArray:
@@ -501,20 +682,29 @@ def waypoint_task(
     """
     n = p_n.shape[0]
     active = np.ones(n, bool) if active is None else np.asarray(active, bool)
-    R_n_a, _ = _frame_mats(frame)
-    e_n = p_wp_n - p_n  # eq. 4
-    e_a = mat_vec(R_n_a, e_n)
+    fm = _frame_ctx(frame)
+    e_n = _cols(np.asarray(p_wp_n, np.float64) - p_n)  # eq. 4
+    e_a = _mv_t(fm.R, e_n)
     if config.paper_literal:
-        q_ae = quat_from_two_vectors(E1, e_a, E3)  # eqs. 5-6 as printed
+        q_ae = _q_from_two(tuple(E1), e_a, E3)  # eqs. 5-6 as printed
     else:
-        q_ae = _roll_free_quat(e_a)  # eqs. 5-6, roll-free (PHYSICS §6.2)
-    e_e = np.zeros((n, 3))
-    e_e[:, 0] = _norm(e_n)  # eq. 4: e^e = [|e^n|, 0, 0]
-    R_a_e = _transpose(quat_to_matrix(q_ae))
-    R_n_e = R_a_e @ R_n_a
+        q_ae = _roll_free_q(e_a)  # eqs. 5-6, roll-free (PHYSICS §6.2)
+    s = _vnorm(e_n)  # eq. 4: e^e = [|e^n|, 0, 0]
+    Rq = _q2m(q_ae)
+    R_n_e = _transpose(_m_array(Rq)) @ fm.R_n_a
     # eq. 7 with the true S^+ and |e| >= e_min: w_ne^e = S^+(e^e) R_n^e v^n
-    w_ae_e = los_rate(e_e, R_a_e, R_n_e, frame.w_na_a, e_a, -v_n, config.e_min)
-    return _identity_where(active, q_ae, w_ae_e)
+    v = _cols(-np.asarray(v_n, np.float64))
+    w_ae_e = _los_rate_axis(0, s, Rq, R_n_e, fm, e_a, v, config.e_min)
+    return _layer(active, q_ae, w_ae_e)
+
+
+def _roll_free_q(e_a: tuple) -> tuple:
+    """:func:`_roll_free_quat` as a 4-tuple (q_z (x) q_y written out)."""
+    chi = np.arctan2(e_a[1], e_a[0])
+    gam = np.arctan2(-e_a[2], np.hypot(e_a[0], e_a[1]))
+    cz, sz = np.cos(0.5 * chi), np.sin(0.5 * chi)
+    cy, sy = np.cos(0.5 * gam), np.sin(0.5 * gam)
+    return (cz * cy, -(sz * sy), cz * sy, sz * cy)
 
 
 # --------------------------------------------------------------------------- collision
@@ -636,7 +826,8 @@ def collision_task(
     )
     inp = inp._replace(p_o_n=p_o_n, valid=valid, is_uav=is_uav)
 
-    c_n = p_o_n - inp.p_n[:, None, :]  # (n, K, 3); Lemma 2: c^n = p_o^n - p^n
+    c_raw = p_o_n - inp.p_n[:, None, :]
+    c_n = c_raw  # (n, K, 3); Lemma 2: c^n = p_o^n - p^n
     c_dot_n = (
         p_o_dot_n - inp.v_n[:, None, :]
     )  # c_dot^n = p_o_dot^n - v^n (sliding point)
@@ -644,11 +835,16 @@ def collision_task(
         c_n = c_n * np.array([1.0, 1.0, 0.0])
         c_dot_n = c_dot_n * np.array([1.0, 1.0, 0.0])
     dist = _norm(c_n)  # (n, K)
-    centre_dist = _norm(p_o_n - inp.p_n[:, None, :]) + np.where(is_uav, config.r_uav, 0)
-    in_box, y_box = detection_box(inp, config)
+    centre_dist = _norm(c_raw) + np.where(is_uav, config.r_uav, 0)
+    if inp.in_box is not None:  # the world's box test: only the lateral offset here
+        in_box = np.asarray(inp.in_box, bool) & valid
+        y_box = np.einsum("nkj,nj->nk", c_raw, _box_y(inp.x_w_n))
+    else:
+        in_box, y_box = detection_box(inp, config)
     sector_sign = np.where(y_box < 0.0, -1.0, 1.0)  # §6.4: left sector -> pass right
 
-    R_n_a, x_a_n = _frame_mats(frame)
+    fm = _frame_ctx(frame)
+    x_a_n = fm.R_n_a[:, 0, :]  # a's x axis in n (the first column of R_a^n)
     V_g = _norm(inp.v_n)
     v_des = V_g[:, None] * x_a_n  # §6.5: velocity the lower layers ask for
     v_o = np.where(is_uav[..., None], p_o_dot_n, 0.0)
@@ -710,18 +906,33 @@ def collision_task(
         sign,
     )
 
+    if not on.any():  # nobody avoids anything: the identity, exactly
+        return _inactive(n), new_latch
     c_n_j = np.where(on[:, None], c_n[take, j], E2)  # placeholder where off
     c_dot_j = np.where(on[:, None], c_dot_n[take, j], 0.0)
     s = np.where(on, sign, 1.0)
-    c_a = mat_vec(R_n_a, c_n_j)  # eq. 11 corrected: c^e = R_n^e c^n
-    q_ac = quat_from_two_vectors(s[:, None] * E2, c_a, E3)  # eqs. 8, 10 (minimal)
-    c_c = np.zeros((n, 3))
-    c_c[:, 1] = s * _norm(c_n_j)  # eq. 11: c^c = [0, s|c^e|, 0]
-    R_a_c = _transpose(quat_to_matrix(q_ac))
-    R_n_c = R_a_c @ R_n_a
+    c_a = _mv_t(fm.R, _cols(c_n_j))  # eq. 11 corrected: c^e = R_n^e c^n
+    z = 0.0 * s
+    q_ac = _q_from_two((z, s, z), c_a, E3)  # eqs. 8, 10 (minimal)
+    c_c = s * _norm(c_n_j)  # eq. 11: c^c = [0, s|c^e|, 0]
+    Rq = _q2m(q_ac)
+    R_n_c = _transpose(_m_array(Rq)) @ fm.R_n_a
     # eq. 9: w_ec^c = S^+(c^c) [R_e^c S(w_ne^e) R_n^e c^n - R_n^c c_dot^n]
-    w_ac_c = los_rate(c_c, R_a_c, R_n_c, frame.w_na_a, c_a, c_dot_j, config.c_min)
-    return _identity_where(on, q_ac, w_ac_c), new_latch
+    w_ac_c = _los_rate_axis(1, c_c, Rq, R_n_c, fm, c_a, _cols(c_dot_j), config.c_min)
+    return _layer(on, q_ac, w_ac_c), new_latch
+
+
+def _box_y(x_w_n: FloatArray) -> FloatArray:
+    """The y axis of :func:`_box_axes` alone, (n, 3)."""
+    x_w_n = np.asarray(x_w_n, np.float64)
+    nx = np.maximum(_norm(x_w_n), 1e-12)
+    x0, x1 = x_w_n[:, 0] / nx, x_w_n[:, 1] / nx
+    y = np.zeros((len(nx), 3))
+    y[:, 0] = -x1  # E3 x x
+    y[:, 1] = x0
+    ny = np.sqrt(y[:, 0] * y[:, 0] + y[:, 1] * y[:, 1])
+    ok = (ny > 1e-9)[:, None]
+    return np.where(ok, y / np.maximum(ny, 1e-12)[:, None], E2)
 
 
 # --------------------------------------------------------------------------- ground
@@ -768,22 +979,23 @@ def ground_task(
         agl = h_n[:, 2]
     else:
         agl = _norm(h_n)
-    R_n_a, x_a_n = _frame_mats(frame)
+    fm = _frame_ctx(frame)
     agl_pred = agl - np.maximum(v_n[:, 2], 0.0) * config.t_lookahead  # §6.6
-    descends = x_a_n[:, 2]
+    descends = fm.R[6]  # x_a^n . e3
     activate = (agl_pred <= config.h_safe) & (descends > config.descend_on)
     active = np.where(was_active, descends > config.descend_off, activate)
+    if not active.any():  # not near the ground: the identity, exactly
+        return _inactive(n)
 
-    h_a = mat_vec(R_n_a, h_n)  # eq. 15: h^c = R_e^c R_n^e h^n
-    q_ah = quat_from_two_vectors(E3, h_a, E2)  # eqs. 12, 14 (minimal rotation)
-    h_h = np.zeros((n, 3))
-    h_h[:, 2] = _norm(h_n)  # eq. 15: h^h = [0, 0, |h^c|]
-    R_a_h = _transpose(quat_to_matrix(q_ah))
-    R_n_h = R_a_h @ R_n_a
+    h_a = _mv_t(fm.R, _cols(h_n))  # eq. 15: h^c = R_e^c R_n^e h^n
+    q_ah = _q_from_two((0.0, 0.0, 1.0), h_a, E2)  # eqs. 12, 14 (minimal rotation)
+    h_h = _norm(h_n)  # eq. 15: h^h = [0, 0, |h^c|]
+    Rq = _q2m(q_ah)
+    R_n_h = _transpose(_m_array(Rq)) @ fm.R_n_a
     # eq. 13 corrected (§6.6): S^+(h^h)[R_c^h S(w_ec^c) h^c + R_e^h S(w_ne^e) h^e
     #                                   - R_n^h h_dot^n], via R_c^h S(w_nc^c) h^c
-    w_ah_h = los_rate(h_h, R_a_h, R_n_h, frame.w_na_a, h_a, h_dot_n, config.c_min)
-    return _identity_where(active, q_ah, w_ah_h)
+    w_ah_h = _los_rate_axis(2, h_h, Rq, R_n_h, fm, h_a, _cols(h_dot_n), config.c_min)
+    return _layer(active, q_ah, w_ah_h)
 
 
 # --------------------------------------------------------------------------- wind
@@ -816,18 +1028,21 @@ def wind_task(
     n = inp.p_n.shape[0]
     v_n = inp.v_n
     wind_n = np.zeros((n, 3)) if inp.wind_n is None else np.asarray(inp.wind_n)
-    R_n_a, x_a_n = _frame_mats(frame)
+    fm = _frame_ctx(frame)
     if config.wind_exact_triangle:
+        x_a_n = fm.R_n_a[:, 0, :]
         Va = np.maximum(np.asarray(inp.Va, np.float64), 1e-6)
         xw = _dot(x_a_n, wind_n)
         disc = np.maximum(xw * xw - _dot(wind_n, wind_n) + Va * Va, 0.0)
         V_g = xw + np.sqrt(disc)  # wind triangle, §6.7
         x_d_n = (V_g[:, None] * x_a_n - wind_n) / Va[:, None]
-        q_raw = quat_from_two_vectors(E1, mat_vec(R_n_a, x_d_n), E3)
+        q_raw = _q_from_two(tuple(E1), _mv_t(fm.R, _cols(x_d_n)), E3)
     else:
         vr_n = v_n - wind_n if inp.vr_n is None else np.asarray(inp.vr_n)
         # eqs. 16-17: angle and axis of v -> v_r, axis expressed in h (§6.7)
-        q_raw = quat_from_two_vectors(mat_vec(R_n_a, v_n), mat_vec(R_n_a, vr_n), E3)
+        R = fm.R
+        q_raw = _q_from_two(_mv_t(R, _cols(v_n)), _mv_t(R, _cols(vr_n)), E3)
+    q_raw = _stack(q_raw)
     q_raw = np.where(filt.init[:, None], q_raw, quat_make_continuous(q_raw, filt.x))
     filt = filter_step(
         filt,
@@ -840,11 +1055,16 @@ def wind_task(
     nq = _norm(filt.x)[:, None]
     q_f = filt.x / nq
     q_f_dot = (filt.x_dot - q_f * _dot(q_f, filt.x_dot)[:, None]) / nq
-    w_ad_d = 2.0 * quat_multiply(quat_conjugate(q_f), q_f_dot)[:, 1:]  # §6.7
-    active = np.full(n, config.wind_compensation) & (
-        (q_f[:, 0] != 1.0) | np.any(w_ad_d != 0.0, axis=1)
+    qc = _cols(q_f)
+    conj = (qc[0], -qc[1], -qc[2], -qc[3])
+    _, w0, w1, w2 = _qmul(conj, _cols(q_f_dot))
+    w_ad_d = (2.0 * w0, 2.0 * w1, 2.0 * w2)  # §6.7
+    if not config.wind_compensation:
+        return _inactive(n), filt
+    active = (
+        (qc[0] != 1.0) | (w_ad_d[0] != 0.0) | (w_ad_d[1] != 0.0) | (w_ad_d[2] != 0.0)
     )
-    return _identity_where(active, q_f, w_ad_d), filt
+    return _layer(active, qc, w_ad_d), filt
 
 
 # --------------------------------------------------------------------------- residual

@@ -1177,16 +1177,29 @@ class UrbanMap:
             else np.broadcast_to(np.asarray(alive, dtype=bool), p.shape[:-1])
         )
         xw = np.broadcast_to(np.asarray(x_w_n, dtype=np.float64), p.shape)
-        xw = xw / np.maximum(np.linalg.norm(xw, axis=-1, keepdims=True), 1e-12)
+        x0, x1, x2 = xw[..., 0], xw[..., 1], xw[..., 2]
+        nx = np.maximum(np.sqrt((x0 * x0 + x1 * x1) + x2 * x2), 1e-12)
+        x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
+        xw = np.empty(p.shape)
+        xw[..., 0], xw[..., 1], xw[..., 2] = x0, x1, x2
         if y_w_n is None:
-            yw = np.stack([-xw[..., 1], xw[..., 0], np.zeros_like(xw[..., 0])], -1)
-            ny = np.linalg.norm(yw, axis=-1, keepdims=True)
-            yw = np.where(ny > 1e-9, yw / np.maximum(ny, 1e-12), [0.0, 1.0, 0.0])
+            ny = np.sqrt(x1 * x1 + x0 * x0)  # |(-x1, x0, 0)|
+            ok = ny > 1e-9
+            sy = np.maximum(ny, 1e-12)
+            y0 = np.where(ok, -x1 / sy, 0.0)
+            y1 = np.where(ok, x0 / sy, 1.0)
+            y2 = np.zeros_like(y0)
         else:
             yw = np.broadcast_to(np.asarray(y_w_n, dtype=np.float64), p.shape)
             yw = yw - np.sum(yw * xw, -1, keepdims=True) * xw
             yw = yw / np.maximum(np.linalg.norm(yw, axis=-1, keepdims=True), 1e-12)
-        zw = np.cross(xw, yw)
+            y0, y1, y2 = yw[..., 0], yw[..., 1], yw[..., 2]
+        yw = np.empty(p.shape)
+        yw[..., 0], yw[..., 1], yw[..., 2] = y0, y1, y2
+        zw = np.empty(p.shape)  # np.cross(xw, yw)
+        zw[..., 0] = x1 * y2 - x2 * y1
+        zw[..., 1] = x2 * y0 - x0 * y2
+        zw[..., 2] = x0 * y1 - x1 * y0
         rel = p[..., None, :, :] - p[..., :, None, :]  # (..., n, n, 3) other - self
         dc = np.sqrt(np.einsum("...k,...k->...", rel, rel))
         eye = np.eye(n, dtype=bool)
