@@ -59,10 +59,15 @@ T_A, T_B = 60, 60
 
 
 # ---------------------------------------------------------------------------- scenarios
+# The reference was recorded with the PROTO rule for UAV obstacles; the default is now
+# "cpa" (closest point of approach), so the replay pins the old rule explicitly.
+OLD_UAV_RULE = {"uav_activation": "desired"}
+
+
 def _cfg_b() -> SimConfig:
     return SimConfig(
         layers=("waypoint", "residual", "collision", "ground", "wind"),
-        guidance=GuidanceConfig(residual_rate="difference"),
+        guidance=GuidanceConfig(residual_rate="difference", **OLD_UAV_RULE),
     )
 
 
@@ -82,7 +87,7 @@ def _city_b() -> UrbanMap:
 
 def _sim(name: str) -> Simulator:
     if name == "A":
-        cfg = SimConfig()
+        cfg = SimConfig(guidance=GuidanceConfig(**OLD_UAV_RULE))
         x0 = fw.trim_state(
             cfg.airframe, 50.0, PAPER_STARTS, np.full(7, PAPER_START_HEADING),
             wind_n=np.asarray(cfg.mean_wind_n),

@@ -630,7 +630,11 @@ class Simulator:
                 alive=alive.reshape(E, U),
                 box=self._box,
                 r_uav=gc.r_uav,
-                proximity=gc.uav_proximity,
+                proximity=(
+                    gc.uav_sense_range
+                    if gc.uav_activation == "cpa"
+                    else gc.uav_proximity
+                ),
             )
             uv = det_u.valid.reshape(n, U)
             key = np.where(uv, det_u.centre_distance.reshape(n, U), np.inf)

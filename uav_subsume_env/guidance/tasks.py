@@ -130,6 +130,8 @@ class GovernorConfig:
 
 _FILTER_METHODS = ("exact", "semi_implicit")
 _RESIDUAL_RATES = ("zero", "difference")
+_UAV_ACTIVATIONS = ("desired", "cpa")
+_UAV_SIDES = ("sector", "right")
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,6 +167,22 @@ class GuidanceConfig:
     complete_range_factor: float = 2.0  # complete beyond this * box_length [m/m]
     building_preempts_uav: bool = True  # a closing building in the box replaces a
     # latched UAV that is not within uav_ignore_factor * r_uav (False: PROTO rule)
+    # UAV obstacles (moving), PHYSICS §6.5 [PROPOSAL]. "desired": the static rule
+    # above, (v_des - v_o).c > activate_closing V_g |c| with the UAV in the box or
+    # within uav_proximity (the PROTO rule). "cpa": from the closest point of approach
+    # of the centres (3-D), activate when the predicted miss distance is below
+    # uav_cpa_miss within uav_cpa_horizon, for the actual OR the lower layers'
+    # desired relative velocity; complete when, with the desired one, the CPA is past
+    # or beyond uav_cpa_release x the horizon or misses by >= uav_cpa_release x
+    # uav_cpa_miss. Candidates are all UAVs within uav_sense_range (centre distance).
+    uav_activation: str = "cpa"  # "desired": the PROTO rule, as before
+    uav_cpa_horizon: float = 4.0  # [s]
+    uav_cpa_miss: float = 20.0  # predicted centre miss distance that activates [m]
+    uav_cpa_release: float = 1.2  # hysteresis factor (>= 1) for completion
+    uav_sense_range: float = 300.0  # omnidirectional UAV candidates with "cpa" [m]
+    # side for UAVs: "sector" (paper §3, §6.4: from y_w of the closest point),
+    # "right" (both pass right: s = -1, the obstacle kept on the left)
+    uav_side: str = "sector"
     c_min: float = 1e-3  # clamp on |c|, |h| inside S^+ [m] (§6.9)
     # ground (§6.6)
     h_safe: float = 40.0  # AGL to keep [m] (paper §4)
@@ -202,6 +220,9 @@ class GuidanceConfig:
             "switch_ratio",
             "uav_ignore_factor",
             "complete_range_factor",
+            "uav_cpa_horizon",
+            "uav_cpa_miss",
+            "uav_sense_range",
             "c_min",
             "h_safe",
             "wind_filter_omega",
@@ -225,6 +246,18 @@ class GuidanceConfig:
             )
         if self.descend_on < self.descend_off:
             raise ValueError("GuidanceConfig: descend_on must be >= descend_off")
+        if self.uav_activation not in _UAV_ACTIVATIONS:
+            raise ValueError(
+                f"GuidanceConfig.uav_activation must be one of "
+                f"{_UAV_ACTIVATIONS}, got {self.uav_activation!r}"
+            )
+        if self.uav_side not in _UAV_SIDES:
+            raise ValueError(
+                f"GuidanceConfig.uav_side must be one of {_UAV_SIDES}, "
+                f"got {self.uav_side!r}"
+            )
+        if not self.uav_cpa_release >= 1.0:
+            raise ValueError("GuidanceConfig.uav_cpa_release must be >= 1")
         if self.switch_ratio > 1.0:
             raise ValueError("GuidanceConfig.switch_ratio must be in (0, 1]")
         if not 0 <= self.residual_max_angle <= math.pi:
@@ -794,6 +827,11 @@ def collision_task(
       ``|c^n| > complete_range_factor L_box``, or when the latched one is gone from the
       candidates.
 
+    For UAV obstacles with ``uav_activation="cpa"`` (the default), activation and
+    completion use the closest point of approach instead (see :class:`GuidanceConfig`),
+    a threatening UAV is never ignored while a building is latched, and it yields only
+    to a building that is closer. ``uav_side="right"`` fixes s = -1 for UAVs.
+
     Args:
         frame: the frame a before this layer (e for the paper's order).
         inp: guidance input with obstacle candidates (none: the task stays inactive).
@@ -852,6 +890,21 @@ def collision_task(
     scale = V_g[:, None] * dist
     can_activate = in_box & (closing > config.activate_closing * scale)
     opening = closing <= -config.complete_opening * scale
+    if config.uav_activation == "cpa" and is_uav.any():
+        # moving obstacles: closest point of approach of the centres (3-D)
+        r_c = c_raw * (1.0 + config.r_uav / np.maximum(_norm(c_raw), 1e-9))[..., None]
+        T, d = config.uav_cpa_horizon, config.uav_cpa_miss
+        t_des, m_des = _cpa(r_c, v_des[:, None, :] - p_o_dot_n)
+        t_act, m_act = _cpa(r_c, inp.v_n[:, None, :] - p_o_dot_n)
+        threat = ((t_des > 0) & (t_des < T) & (m_des < d)) | (
+            (t_act > 0) & (t_act < T) & (m_act < d)
+        )
+        h = config.uav_cpa_release
+        safe = (t_des <= 0) | (t_des >= h * T) | (m_des >= h * d)
+        can_activate = np.where(is_uav, in_box & threat, can_activate)
+        opening = np.where(is_uav, safe, opening)
+    if config.uav_side == "right":
+        sector_sign = np.where(is_uav, -1.0, sector_sign)
 
     # the latched obstacle among the candidates
     match = (
@@ -871,10 +924,14 @@ def collision_task(
 
     # new candidates: closest eligible one
     bld_latched = keep & ~latch.is_uav
+    cpa = config.uav_activation == "cpa"
+    # with "cpa", a UAV on a predicted near miss is never ignored (its activation
+    # test already is the threat test); it still needs switch_ratio x the distance
     eligible = can_activate & ~(
         bld_latched[:, None]
         & is_uav
         & (centre_dist >= config.uav_ignore_factor * config.r_uav)
+        & (not cpa)
     )
     cand_dist = np.where(eligible, dist, np.inf)
     j_c = np.argmin(cand_dist, axis=1)
@@ -895,6 +952,8 @@ def collision_task(
             & (centre_dist[take, j_l] >= config.uav_ignore_factor * config.r_uav)
             & np.isfinite(cand_b[take, j_b])
         )
+        if cpa:  # a threatening UAV yields only to a building that is closer
+            preempt &= cand_b[take, j_b] < cur_dist
         j_c = np.where(preempt, j_b, j_c)
         switch = switch | preempt
     on = keep | switch
@@ -920,6 +979,19 @@ def collision_task(
     # eq. 9: w_ec^c = S^+(c^c) [R_e^c S(w_ne^e) R_n^e c^n - R_n^c c_dot^n]
     w_ac_c = _los_rate_axis(1, c_c, Rq, R_n_c, fm, c_a, _cols(c_dot_j), config.c_min)
     return _layer(on, q_ac, w_ac_c), new_latch
+
+
+def _cpa(r: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Time and miss distance of the closest approach, (n, K) each.
+
+    ``r`` (n, K, 3) other minus own position [m], ``u`` (n, K, 3) own minus other
+    velocity [m/s]: the other is at ``r - u t``. With no relative motion, t = 0 and
+    the miss is the current distance.
+    """
+    uu = np.sum(u * u, axis=-1)
+    t = np.where(uu > 1e-9, np.sum(r * u, axis=-1) / np.maximum(uu, 1e-9), 0.0)
+    m = _norm(r - u * np.maximum(t, 0.0)[..., None])
+    return t, m
 
 
 def _box_y(x_w_n: FloatArray) -> FloatArray:
