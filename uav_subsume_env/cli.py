@@ -411,7 +411,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_demo_arguments(p_demo)
     p_demo.set_defaults(func=demo.run_demo)
+
+    p_train = sub.add_parser(
+        "train",
+        help="train a residual layer with stable-baselines3 (from a checkout)",
+        description="Train a residual task (PPO/SAC/...) from a config file in "
+        "train/configs/; same options as 'python -m train'. Needs the checkout's "
+        "train/ folder on the path (run from the repository root).",
+    )
+    if (Path.cwd() / "train" / "cli.py").is_file() and str(Path.cwd()) not in sys.path:
+        sys.path.insert(0, str(Path.cwd()))  # a checkout: train/ is not installed
+    try:
+        from train.cli import add_arguments as _train_args
+        from train.cli import run as _train_run
+    except ImportError:
+        p_train.set_defaults(func=_train_missing)
+    else:
+        _train_args(p_train)
+        p_train.set_defaults(func=_train_run)
     return parser
+
+
+def _train_missing(args: argparse.Namespace) -> int:
+    raise FileNotFoundError(
+        "the train/ folder is not importable: run from the repository root "
+        "(python -m train --help)"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,7 +16,8 @@ Specs for :func:`~uav_subsume_env.evaluation.load_policy` (registered by
   ``[-SCALE, SCALE]`` (default 1), seeded by the episode seed;
 - ``"adversarial:ground"`` / ``"adversarial:obstacle"``: the maximum residual
   rotation that turns the nose toward the ground, or toward the nearest obstacle
-  candidate in the observation (toward the ground when there is none).
+  candidate in the observation (zero while there is none, so that it flies the
+  baseline until it sees something to hit).
 
 Adversarial geometry: with the body axes from the observation's ``attitude`` slice
 (``R_b^n`` columns x, y; z = x cross y) and the target direction ``d_n`` (NED), the
@@ -231,8 +232,8 @@ def adversarial_axis(layout: Any, obs: NDArray, target: str) -> NDArray:
     Args:
         layout: the observation layout.
         obs: (n, D) observations.
-        target: ``"ground"`` or ``"obstacle"`` (nearest valid candidate; ground when
-            none).
+        target: ``"ground"`` or ``"obstacle"`` (nearest valid candidate; a zero
+            vector when there is none).
     """
     att = layout.get(obs, "attitude")  # (n, 6): R_b^n[:, 0], R_b^n[:, 1]
     x_n, y_n = att[:, 0:3], att[:, 3:6]
@@ -248,7 +249,7 @@ def adversarial_axis(layout: Any, obs: NDArray, target: str) -> NDArray:
         ok = np.isfinite(dist[np.arange(n), j])
         pj = p[np.arange(n), j]
         pj = pj / np.maximum(np.linalg.norm(pj, axis=1, keepdims=True), 1e-12)
-        d_n = np.where(ok[:, None], pj, d_n)
+        d_n = np.where(ok[:, None], pj, 0.0)  # nothing seen: zero action
     elif target != "ground":
         raise ValueError(
             f"adversarial target must be 'ground' or 'obstacle', got {target!r}"

@@ -1,0 +1,530 @@
+"""Every UAV of M envs as one stable-baselines3 ``VecEnv`` (shared-policy training).
+
+:class:`UavSubsumeVecEnv` runs M envs of a scenario with U UAVs each in **one**
+batched :class:`~uav_subsume_env.envs.core.Simulator` (E = M) and presents the
+``num_envs = M * U`` UAVs to SB3 as independent slots, env-major (slot
+``k = e * U + u`` is UAV ``u`` of env ``e``), so that one policy is trained on all of
+them (parameter sharing). Observations, rewards and terminations are those of the
+PettingZoo env: the same functions (:mod:`~uav_subsume_env.envs.observation`,
+:class:`~uav_subsume_env.envs.scenario.Scenario`) applied to (M * U)-row arrays, with
+no per-agent Python in the step (tested: env e's slots equal a standalone
+``parallel_env`` run with seed ``seed + e`` and the same actions).
+
+SB3 semantics (``DummyVecEnv.step_wait``): :meth:`reset` returns observations only;
+``dones = terminated | truncated``; a finished slot carries
+``infos[k]["terminal_observation"]`` and ``infos[k]["TimeLimit.truncated"]``, and the
+returned observation is already that of its next episode (auto-reset on the same
+step).
+
+**Finished UAVs ("black death").** A UAV that crashes or arrives while others of its
+env still fly reports ``done`` once, with its real final observation as
+``terminal_observation``. Until its env resets, its slot then returns zero
+observations and zero reward (its actions are ignored, the aircraft stays frozen in
+the simulator). When the env resets (all its UAVs finished, or the time limit), such a
+padding slot reports ``done`` again with ``infos[k]["black_death"] = True`` and a zero
+``terminal_observation`` (``TimeLimit.truncated`` False), so that SB3's GAE does not
+run from the padding into the next real episode. Padding segments carry no
+``"episode"`` / ``"is_success"`` entries: episode statistics (which this class writes
+itself, SB3 ``Monitor`` style, into ``infos[k]["episode"]``) count real UAV episodes
+only. Do **not** wrap it in ``VecMonitor``, which would count the padding segments.
+With ``respawn=True`` a finished UAV is instead restarted alone at a fresh start
+state (needs ``Simulator.reset(..., uav_mask=...)``; see :meth:`_respawn`), and its
+env resets only at the time limit.
+
+**Seeding.** Env e owns a ``numpy.random.SeedSequence``; ``seed(s)`` (or
+``UavSubsumeVecEnv(seed=s)``) makes it ``SeedSequence(s + e)`` at the next reset, the
+same as ``parallel_env(...).reset(seed=s + e)``; each (auto-)reset of env e spawns
+from its sequence exactly as the PettingZoo env does on ``reset()``, so env e behaves
+the same whatever M is and whatever the other envs do.
+
+Only the ``residual`` action mode is supported (the residual-task training this class
+exists for).
+
+Example:
+    >>> from uav_subsume_env.envs.vector import UavSubsumeVecEnv
+    >>> venv = UavSubsumeVecEnv("paper", n_envs=8, seed=0)  # doctest: +SKIP
+    >>> venv.num_envs  # 8 envs x 7 UAVs  # doctest: +SKIP
+    56
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from stable_baselines3.common.vec_env.base_vec_env import (
+    VecEnv,
+    VecEnvIndices,
+    VecEnvStepReturn,
+)
+
+from .observation import (
+    ObsSources,
+    build_observations,
+    clearance_violation,
+    neighbours,
+    residual_commands,
+    reward_terms,
+    reward_weights,
+)
+from .scenario import Scenario
+
+__all__ = ["UavSubsumeVecEnv", "make_vec_env"]
+
+FloatArray = NDArray[np.float64]
+_KIND_NAMES = {0: "none", 1: "ground", 2: "building", 3: "uav"}
+
+
+class UavSubsumeVecEnv(VecEnv):
+    """M envs x U UAVs of a scenario as one SB3 ``VecEnv`` of ``M * U`` slots.
+
+    Args:
+        scenario: registered scenario name or a ``Scenario``.
+        n_envs: M, envs simulated together (one ``Simulator`` with E = M).
+        seed: base seed (env e gets ``seed + e``); None: fresh entropy.
+        respawn: restart a finished UAV alone instead of black death (see the
+            module docstring).
+        **overrides: scenario fields (as for ``parallel_env``); ``action_mode``
+            must stay ``"residual"``.
+
+    Attributes:
+        n_envs, n_uavs: M and U.
+        scenario: the resolved :class:`Scenario`.
+        layout: the observation layout (named slices), as in the PettingZoo env.
+        sim: the batched simulator (read-only use).
+    """
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper",
+        n_envs: int = 1,
+        *,
+        seed: int | None = None,
+        respawn: bool = False,
+        **overrides: Any,
+    ) -> None:
+        from .core import Simulator
+        from .parallel import UavSubsumeParallelEnv
+
+        if isinstance(n_envs, bool) or int(n_envs) != n_envs or n_envs < 1:
+            raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
+        # the PettingZoo env is the template: the same world, simulator config,
+        # observation layout and spaces (one construction path for both views)
+        tmpl = UavSubsumeParallelEnv(scenario, **overrides)
+        sc = tmpl.scenario
+        if sc.action_mode != "residual":
+            raise ValueError(
+                "UavSubsumeVecEnv supports action_mode 'residual' only, got "
+                f"{sc.action_mode!r}"
+            )
+        self._init_args = (scenario, int(n_envs), seed, bool(respawn), dict(overrides))
+        self.scenario = sc
+        self.n_envs = M = int(n_envs)
+        self.n_uavs = U = sc.n_uavs
+        self.world = tmpl.world
+        self.layout = tmpl.layout
+        self.layers = tmpl.layers
+        self.residual_slots = tmpl.residual_slots
+        self.sim_config = tmpl.sim_config
+        self.sim = Simulator(self.world, M, U, self.sim_config)
+        if respawn and not _supports_uav_reset(self.sim):
+            raise NotImplementedError(
+                "respawn=True needs Simulator.reset(..., uav_mask=...) (per-UAV "
+                "reset), which this core does not have yet"
+            )
+        self.respawn = bool(respawn)
+        self.render_mode = None
+        obs_space = tmpl.observation_space(tmpl.possible_agents[0])
+        act_space = tmpl.action_space(tmpl.possible_agents[0])
+        self._obs_dtype = obs_space.dtype
+        p0, hd0 = sc.nominal_starts(self.world)
+        self._p0, self._hd0 = p0, hd0
+        wps = sc.waypoint_lists(self.world, p0)  # (U, W, 3)
+        W = wps.shape[1]
+        self._radii = sc.switch_radii(W)  # (W,)
+        self._wps_e = np.broadcast_to(wps, (M, U, W, 3))
+        self._radii_e = np.broadcast_to(self._radii, (M, U, W))
+        plan = np.concatenate(
+            [wps, np.broadcast_to(self._radii[None, :, None], (U, W, 1))], axis=2
+        )
+        self._plan = np.tile(plan, (M, 1, 1))  # (M U, W, 4)
+        self._trim_state = tmpl._trim_x
+        self._weights = reward_weights(sc.rewards)
+        lo, hi = tmpl._act_lo, tmpl._act_hi
+        self._act_lo, self._act_hi = lo, hi
+        self._max_cycles = sc.steps_limit
+        tmpl.close()
+        super().__init__(M * U, obs_space, act_space)
+        N = self.num_envs
+        self._seed_seqs = [np.random.SeedSequence() for _ in range(M)]
+        self._pending_seeds: list[int | None] = (
+            [None] * M if seed is None else [int(seed) + e for e in range(M)]
+        )
+        if seed is not None:
+            _check_seed(seed)
+        self._steps = np.zeros(M, np.int64)
+        self._fresh = np.ones(M * U, bool)  # slot (re)started since the last substep
+        self._actions: NDArray | None = None
+        self._ep_ret = np.zeros(N)
+        self._ep_len = np.zeros(N, np.int64)
+        self._t_start = time.perf_counter()
+        self._was_reset = False
+        self.episodes_done = 0  # real UAV episodes finished so far
+        self.clipped_total = 0  # action entries clipped into the Box
+
+    # ------------------------------------------------------------------ seeding
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed env e with ``seed + e`` at the next :meth:`reset` (SB3 semantics).
+
+        Returns:
+            The seed of every slot (``num_envs`` entries; the U slots of an env share
+            its seed).
+        """
+        if seed is None:
+            self._pending_seeds = [None] * self.n_envs
+            return [None] * self.num_envs
+        _check_seed(seed)
+        self._pending_seeds = [int(seed) + e for e in range(self.n_envs)]
+        return list(np.repeat(self._pending_seeds, self.n_uavs).tolist())
+
+    # ------------------------------------------------------------------ reset
+    def _start_states(self, envs: NDArray[np.int64]) -> tuple[FloatArray, list]:
+        """x0 (M, U, 13) for ``envs`` (other rows zero) and their turbulence seeds,
+        drawn from each env's sequence exactly as ``UavSubsumeParallelEnv.reset``."""
+        sc, U = self.scenario, self.n_uavs
+        x0 = np.zeros((self.n_envs, U, 13))
+        x0[:, :, 6] = 1.0
+        p = np.empty((len(envs), U, 3))
+        hd = np.empty((len(envs), U))
+        turb = []
+        for i, e in enumerate(envs):  # per env reset, not per agent step
+            s = self._pending_seeds[e]
+            if s is not None:
+                self._seed_seqs[e] = np.random.SeedSequence(s)
+                self._pending_seeds[e] = None
+            turb_ss, jitter_ss = self._seed_seqs[e].spawn(2)
+            turb.append(turb_ss)
+            rng = np.random.default_rng(jitter_ss)
+            p[i], hd[i] = sc.jittered_starts(self._p0, self._hd0, rng)
+        xs = self._trim_state(
+            p.reshape(-1, 3), hd.reshape(-1), wind_n=np.asarray(sc.mean_wind_n)
+        )
+        x0[envs] = xs.reshape(len(envs), U, 13)
+        return x0, turb
+
+    def _reset_envs(self, env_mask: NDArray[np.bool_]) -> None:
+        envs = np.flatnonzero(env_mask)
+        x0, turb = self._start_states(envs)
+        self.sim.reset(
+            x0,
+            self._wps_e,
+            turb,
+            env_mask=None if env_mask.all() else env_mask,
+            R_sw=self._radii_e,
+        )
+        self._steps[envs] = 0
+        self._fresh |= np.repeat(env_mask, self.n_uavs)
+        slots = np.repeat(env_mask, self.n_uavs)
+        self._ep_ret[slots] = 0.0
+        self._ep_len[slots] = 0
+
+    def reset(self) -> NDArray:
+        """Reset every env (seeds from :meth:`seed` apply now); observations
+        ``(num_envs, D)``."""
+        self._reset_envs(np.ones(self.n_envs, bool))
+        self._reset_seeds()
+        self._reset_options()
+        self._was_reset = True
+        self._actions = None
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return self._observations()
+
+    # ------------------------------------------------------------------ observations
+    def _sources(self) -> ObsSources:
+        sim, sc, U = self.sim, self.scenario, self.n_uavs
+        n = sim.n
+        inp = sim.sensors
+        air = sim.air
+        out, ref = sim.guidance_out, sim.reference
+        fresh = self._fresh
+        if out is None or ref is None:
+            q_nr = sim.q_nw
+            w_nr = np.zeros((n, 3))
+            Vd = np.full(n, sc.Vd)
+            act = np.zeros((n, len(self.layers)), bool)
+        elif fresh.any():  # just reset: the PettingZoo env's "before the first step"
+            q_nr = np.where(fresh[:, None], sim.q_nw, ref.q_nr)
+            w_nr = np.where(fresh[:, None], 0.0, ref.w_nr_r)
+            Vd = np.where(fresh, sc.Vd, out.Vd)
+            act = np.where(fresh[:, None], False, out.activity)
+        else:
+            q_nr, w_nr, Vd, act = ref.q_nr, ref.w_nr_r, out.Vd, out.activity
+        nb_rel, nb_mask = neighbours(
+            inp.p_n, inp.v_n, sim.alive, self.n_envs, sc.n_neighbours
+        )
+        wps = sim.guidance.state.waypoint
+        return ObsSources(
+            x=sim.x,
+            v_n=inp.v_n,
+            vr_n=inp.vr_n,
+            Va=air.Va,
+            alpha=air.alpha,
+            beta=air.beta,
+            x_w_n=inp.x_w_n,
+            q_nw=sim.q_nw,
+            wind_n=sim.wind_n,
+            agl=sim.agl,
+            p_wp_n=sim.p_wp_n,
+            wp_index=wps.index,
+            wp_count=wps.count,
+            p_o_n=inp.p_o_n,
+            p_o_dot_n=inp.p_o_dot_n,
+            obstacle_id=inp.obstacle_id,
+            is_uav=inp.is_uav,
+            valid=inp.valid,
+            in_box=inp.in_box,
+            p_g_n=inp.p_g_n,
+            p_g_dot_n=inp.p_g_dot_n,
+            q_nr=q_nr,
+            w_nr_r=w_nr,
+            Vd=Vd,
+            activity=act,
+            t_frac=np.repeat(sim.t / sc.time_limit, U),
+            plan=self._plan,
+            delta=sim.delta,
+            nb_rel=nb_rel,
+            nb_mask=nb_mask,
+        )
+
+    def _observations(self, O_all: NDArray | None = None) -> NDArray:
+        """(num_envs, D): live slots observed, finished ones zero."""
+        if O_all is None:
+            O_all = self.observe_all()
+        return np.where(np.asarray(self.sim.alive)[:, None], O_all, 0).astype(
+            self._obs_dtype, copy=False
+        )
+
+    def observe_all(self) -> NDArray:
+        """(num_envs, D) observations of every slot, finished ones frozen (not zero)."""
+        return build_observations(self.layout, self._sources(), self._obs_dtype)
+
+    # ------------------------------------------------------------------ step
+    def step_async(self, actions: NDArray) -> None:
+        """Store ``actions`` (num_envs, A) for :meth:`step_wait`."""
+        self._actions = actions
+
+    def step_wait(self) -> VecEnvStepReturn:  # noqa: C901 - one pass, in order
+        """One agent step of every env; see the module docstring for the semantics.
+
+        Returns:
+            ``obs (num_envs, D)``, ``rewards (num_envs,) float32``,
+            ``dones (num_envs,) bool``, ``infos`` (list of dicts).
+        """
+        if not self._was_reset:
+            raise RuntimeError("step() called before reset()")
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        sim, sc = self.sim, self.scenario
+        M, U, N = self.n_envs, self.n_uavs, self.num_envs
+        A = np.asarray(self._actions, dtype=np.float64)
+        self._actions = None
+        adim = self._act_lo.shape[0]
+        if A.shape == (N,) and adim == 1:
+            A = A[:, None]
+        if A.shape != (N, adim):
+            raise ValueError(f"actions have shape {A.shape}, expected ({N}, {adim})")
+        live0 = np.array(sim.alive)  # (N,) alive at the step start
+        bad = ~np.all(np.isfinite(A), axis=1) & live0
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"non-finite value in action of slot {k} (env {k // U}, uav_{k % U})"
+            )
+        A = np.where(live0[:, None], A, 0.0)
+        lo, hi = self._act_lo, self._act_hi
+        self.clipped_total += int(np.sum((A < lo) | (A > hi)))
+        A = np.clip(A, lo, hi)
+        res, Vd, effort = residual_commands(
+            A,
+            len(self.residual_slots),
+            sc.residual_max_angle,
+            sc.Vd,
+            sc.speed_offset_max,
+            sc.residual_speed,
+        )
+
+        p_start = np.array(sim.x[:, 0:3])
+        wp_start = sim.p_wp_n
+        idx_start = sim.wp_index
+        crashed = np.zeros(N, bool)
+        arrived = np.zeros(N, bool)
+        margin = np.zeros(N)
+        rw, dt = sc.rewards, sc.physics_dt
+        for _ in range(sc.substeps):
+            sim.substep(residuals=res, Vd=Vd)
+            ev = sim.events_this_substep
+            crashed |= ev.crashed
+            arrived |= ev.arrived
+            viol = clearance_violation(
+                sim.wall_clearance, sim.agl, sim.uav_distance, rw
+            )
+            margin += np.where(sim.alive | ev.crashed, viol * dt, 0.0)
+        self._fresh[:] = False
+        self._steps += 1
+
+        p_end = sim.x[:, 0:3]
+        d0 = np.linalg.norm(wp_start - p_start, axis=1)
+        d1 = np.linalg.norm(wp_start - p_end, axis=1)
+        switched = (sim.wp_index > idx_start) & ~arrived
+        terms = reward_terms(d0, d1, switched, arrived, crashed, margin, effort)
+        rew = np.where(live0, terms @ self._weights, 0.0)
+        self._ep_ret += rew
+        self._ep_len += live0
+
+        terminated = (crashed | arrived) & live0
+        env_trunc = self._steps >= self._max_cycles  # (M,)
+        truncated = live0 & ~terminated & np.repeat(env_trunc, U)
+        alive_env = np.asarray(sim.alive).reshape(M, U).any(axis=1)
+        env_done = env_trunc | ~alive_env  # (M,) -> reset now
+        padding_end = ~live0 & np.repeat(env_done, U)
+        dones = terminated | truncated | padding_end
+
+        O_all = self.observe_all()  # the real last observation of every slot
+        obs = self._observations(O_all)
+        infos: list[dict[str, Any]] = [{} for _ in range(N)]
+        finished = np.flatnonzero(terminated | truncated)
+        if finished.size or padding_end.any():
+            kind = sim.collision_kind
+            now = time.perf_counter()
+            for k in finished:  # finished UAV episodes only
+                trunc_k = bool(truncated[k])
+                infos[k] = {
+                    "terminal_observation": O_all[k].copy(),
+                    "TimeLimit.truncated": trunc_k,
+                    "episode": {
+                        "r": float(self._ep_ret[k]),
+                        "l": int(self._ep_len[k]),
+                        "t": round(now - self._t_start, 6),
+                    },
+                    "is_success": bool(arrived[k]),
+                    "crashed": bool(crashed[k]),
+                    "collision": _KIND_NAMES.get(int(kind[k]), "unknown"),
+                    "env": int(k // U),
+                    "uav": int(k % U),
+                }
+            zero = np.zeros(self.observation_space.shape, self._obs_dtype)
+            for k in np.flatnonzero(padding_end):
+                infos[k] = {
+                    "terminal_observation": zero.copy(),
+                    "TimeLimit.truncated": False,
+                    "black_death": True,
+                }
+            self.episodes_done += int(finished.size)
+        restart = np.repeat(env_done, U)
+        if self.respawn:
+            self._respawn(terminated & ~restart)
+            restart |= terminated
+        if env_done.any():
+            self._reset_envs(env_done)
+        if restart.any():  # next episodes' first observations
+            obs = self._observations()
+        return obs, rew.astype(np.float32), dones, infos
+
+    def _respawn(self, slots: NDArray[np.bool_]) -> None:
+        """Restart the UAVs of ``slots`` alone at fresh (jittered) starts."""
+        if not slots.any():
+            return
+        M, U = self.n_envs, self.n_uavs
+        envs = np.flatnonzero(slots.reshape(M, U).any(axis=1))
+        emask = np.zeros(M, bool)
+        emask[envs] = True
+        x0, turb = self._start_states(envs)
+        self.sim.reset(
+            x0,
+            self._wps_e,
+            turb,
+            env_mask=emask,
+            R_sw=self._radii_e,
+            uav_mask=slots.reshape(M, U),
+        )
+        self._ep_ret[slots] = 0.0
+        self._ep_len[slots] = 0
+        self._fresh |= slots
+
+    # ------------------------------------------------------------------ VecEnv API
+    def close(self) -> None:
+        """Nothing to release."""
+
+    def _indices(self, indices: VecEnvIndices) -> Iterable[int]:
+        if indices is None:
+            return range(self.num_envs)
+        if isinstance(indices, int | np.integer):
+            return [int(indices)]
+        return [int(i) for i in indices]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """The attribute of this (shared) env, once per slot."""
+        v = getattr(self, attr_name)
+        return [v for _ in self._indices(indices)]
+
+    def set_attr(
+        self, attr_name: str, value: Any, indices: VecEnvIndices = None
+    ) -> None:
+        """Set an attribute of the shared env (all slots at once)."""
+        if indices is not None and len(list(self._indices(indices))) != self.num_envs:
+            raise ValueError("set_attr on a subset of slots is not supported")
+        setattr(self, attr_name, value)
+
+    def env_method(
+        self,
+        method_name: str,
+        *method_args: Any,
+        indices: VecEnvIndices = None,
+        **method_kwargs: Any,
+    ) -> list[Any]:
+        """Call a method of the shared env once, result repeated per slot."""
+        r = getattr(self, method_name)(*method_args, **method_kwargs)
+        return [r for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None):
+        """No Gymnasium wrappers inside: False for every slot."""
+        return [False for _ in self._indices(indices)]
+
+    def get_images(self) -> Sequence[NDArray | None]:
+        """Rendering is not supported by the training vector env."""
+        return [None for _ in range(self.num_envs)]
+
+    # pickling (SubprocVecEnv-free, but SB3 saves/loads env args via cloudpickle)
+    def __getstate__(self) -> dict[str, Any]:
+        return {"init": self._init_args}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        scenario, M, seed, respawn, ov = state["init"]
+        self.__init__(scenario, M, seed=seed, respawn=respawn, **ov)
+
+
+def _check_seed(seed: Any) -> None:
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0 or None, got {seed!r}")
+
+
+def _supports_uav_reset(sim: Any) -> bool:
+    import inspect
+
+    try:
+        return "uav_mask" in inspect.signature(sim.reset).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def make_vec_env(
+    scenario: str | Scenario = "paper",
+    n_envs: int = 1,
+    seed: int | None = None,
+    **overrides: Any,
+) -> UavSubsumeVecEnv:
+    """:class:`UavSubsumeVecEnv` with ``num_envs = n_envs * n_uavs`` slots."""
+    return UavSubsumeVecEnv(scenario, n_envs, seed=seed, **overrides)
