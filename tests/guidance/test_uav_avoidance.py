@@ -3,11 +3,11 @@
 Two UAVs per env, no buildings, calm air, each flying to a waypoint straight through
 the other's path: env 0 head-on (with a 5 m lateral offset), env 1 crossing at 90 deg
 (arriving at the crossing point together), env 2 converging at 30 deg on a shared
-point. The default rule (``uav_activation="cpa"``: activation from the closest point
-of approach of the actual or desired relative motion) must keep more than 10 m
-between centres (the protective sphere). The PROTO rule (``"desired"``: closing of
-the lower layer's velocity, box or 60 m proximity) is flown too and its result only
-reported (``pytest -s``), since it is kept for reproducibility, not as a requirement.
+point. The ``uav_activation="cpa"`` rule (activation from the closest point of
+approach of the actual or desired relative motion) must keep more than 10 m between
+centres (the protective sphere). The default PROTO rule (``"desired"``: closing of
+the lower layer's velocity, box or 60 m proximity; better in the 7-UAV city run, see
+GuidanceConfig) is flown too and its result only reported (``pytest -s``).
 """
 
 from __future__ import annotations
@@ -79,12 +79,12 @@ def old_rule() -> np.ndarray:
 
 
 def test_cpa_rule_keeps_the_sphere(old_rule):
-    new = _fly(GuidanceConfig())  # the default: uav_activation="cpa"
+    new = _fly(GuidanceConfig(uav_activation="cpa"))
     names = ("head-on", "crossing 90", "converging 30")
     for k, name in enumerate(names):
         print(f"{name:14s} min centre distance: cpa {new[k]:6.1f} m, "
               f"desired (old) {old_rule[k]:6.1f} m")  # fmt: skip
-    assert GuidanceConfig().uav_activation == "cpa"
+    assert GuidanceConfig().uav_activation == "desired"
     assert (new > 10.0).all(), dict(zip(names, new.round(1)))
 
 

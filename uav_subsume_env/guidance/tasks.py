@@ -175,7 +175,11 @@ class GuidanceConfig:
     # desired relative velocity; complete when, with the desired one, the CPA is past
     # or beyond uav_cpa_release x the horizon or misses by >= uav_cpa_release x
     # uav_cpa_miss. Candidates are all UAVs within uav_sense_range (centre distance).
-    uav_activation: str = "cpa"  # "desired": the PROTO rule, as before
+    # Default "desired": over 50 paper-scenario seeds it beat "cpa" (78 % against 68 %
+    # success with turbulence; "cpa" avoids UAVs earlier but pushes pairs into walls,
+    # 20 building-collision flights against 3). "cpa" wins in open air (see
+    # tests/guidance/test_uav_avoidance.py) and is kept as the option.
+    uav_activation: str = "desired"  # or "cpa"
     uav_cpa_horizon: float = 4.0  # [s]
     uav_cpa_miss: float = 20.0  # predicted centre miss distance that activates [m]
     uav_cpa_release: float = 1.2  # hysteresis factor (>= 1) for completion
@@ -827,7 +831,7 @@ def collision_task(
       ``|c^n| > complete_range_factor L_box``, or when the latched one is gone from the
       candidates.
 
-    For UAV obstacles with ``uav_activation="cpa"`` (the default), activation and
+    For UAV obstacles with ``uav_activation="cpa"`` (an option), activation and
     completion use the closest point of approach instead (see :class:`GuidanceConfig`),
     a threatening UAV is never ignored while a building is latched, and it yields only
     to a building that is closer. ``uav_side="right"`` fixes s = -1 for UAVs.
