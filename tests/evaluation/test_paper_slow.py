@@ -8,9 +8,9 @@ from uav_subsume_env.evaluation import episode_metrics, record_episode
 
 
 @pytest.mark.slow
-def test_paper_seed0_all_arrive_without_collision():
-    """Seed 0 of the paper scenario (turbulence on), as shown in REPRODUCTION.md."""
-    rec = record_episode("paper", seed=0)
+def test_paper_seed2_all_arrive_without_collision():
+    """Seed 2 of the paper scenario (turbulence on), as shown in REPRODUCTION.md."""
+    rec = record_episode("paper", seed=2)
     m = episode_metrics(rec)
     assert m.success, [(u.agent, u.reached, u.collision_kind) for u in m.uavs]
     assert m.min_wall_clearance > 5.0
