@@ -9,6 +9,7 @@ as a table. Long runs are marked ``slow``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import NamedTuple
 
@@ -100,12 +101,15 @@ def run_lemma2(
     radius: float = 30.0,
     settle: float = 5.0,
     ahead: float = 400.0,
+    box_length: float | None = None,
 ) -> Lemma2:
     """Aircraft heading east at a vertical cylinder ``ahead`` m away whose centre is
     ``offsets_n[e]`` north of the track of env e (north = left), no wind. The waypoint
     is straight behind the cylinder, so the task keeps closing and the aircraft circles
     until the waypoint no longer lies behind the obstacle (Lemma 2)."""
     gcfg = GuidanceConfig(paper_literal=paper_literal)
+    if box_length is not None:
+        gcfg = dataclasses.replace(gcfg, box_length=box_length)
     cfg = SimConfig(guidance=gcfg, dryden=DRYDEN_OFF, mean_wind_n=(0.0, 0.0, 0.0))
     off = np.asarray(offsets_n, float)
     E = len(off)
@@ -166,6 +170,20 @@ def test_lemma2_cylinder_side_and_distance():
     assert r.side.tolist() == [-1.0, 1.0], r
     assert np.all(r.ratio_settled[:, 0] >= 0.9), r
     assert np.all(r.ratio_settled[:, 1] <= 1.1), r
+
+
+def test_lemma2_distance_held_from_activation_with_long_detection_range():
+    """Lemma 2 as stated: once settled, the distance stays within 10 % of its value
+    at activation. The flyable turn onto the circle closes about one turn radius
+    (3 g at 50 m/s: 85 m), so this needs a detection range well above ten turn radii
+    (Remark 1: beta_c depends on speed, detection range and actuator limits): a
+    1500 m box (measured: activation at 1504 m, settled and held at 0.928 of it; 1000 m
+    gives 0.89). With the default 250 m box the distance settles at ~0.62 of its
+    activation value and is then held within 3 %, see the test above."""
+    r = run_lemma2((10.0,), T=45.0, settle=10.0, ahead=1800.0, box_length=1500.0)
+    assert r.finite and not r.collided.any()
+    assert np.all(r.ratio_act[:, 0] >= 0.9), r
+    assert np.all(r.ratio_act[:, 1] <= 1.1), r
 
 
 def test_lemma2_paper_literal_runs():
