@@ -22,7 +22,7 @@ The layout has two groups:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -332,6 +332,71 @@ def neighbours(
     rel[:, :m] = r.reshape(n, m, 6)
     mask[:, :m] = ms.reshape(n, m)
     return rel, mask
+
+
+def sim_sources(
+    sim: Any,
+    n_envs: int,
+    n_neighbours: int,
+    plan: FloatArray,
+    time_limit: float,
+    q_nr: FloatArray,
+    w_nr_r: FloatArray,
+    Vd: FloatArray,
+    activity: NDArray[np.bool_],
+) -> ObsSources:
+    """Observation sources from a core ``Simulator``'s read-only views.
+
+    One copy for the PettingZoo env and the SB3 vector env; the baseline's reference
+    (``q_nr`` (n, 4), ``w_nr_r`` (n, 3), ``Vd`` (n,), ``activity`` (n, L)) is passed in
+    because each front end decides what it shows right after a reset.
+
+    Args:
+        sim: the ``envs.core.Simulator`` (E = ``n_envs`` envs, env-major).
+        n_envs: number of envs in the batch.
+        n_neighbours: neighbours per UAV in the observation.
+        plan: the flight-plan rows of the layout.
+        time_limit: episode length [s] (for the time fraction).
+        q_nr, w_nr_r, Vd, activity: the baseline reference shown to each UAV.
+
+    Returns:
+        :class:`ObsSources` for all n aircraft.
+    """
+    inp, air = sim.sensors, sim.air
+    nb_rel, nb_mask = neighbours(inp.p_n, inp.v_n, sim.alive, n_envs, n_neighbours)
+    wps = sim.guidance.state.waypoint
+    return ObsSources(
+        x=sim.x,
+        v_n=inp.v_n,
+        vr_n=inp.vr_n,
+        Va=air.Va,
+        alpha=air.alpha,
+        beta=air.beta,
+        x_w_n=inp.x_w_n,
+        q_nw=sim.q_nw,
+        wind_n=sim.wind_n,
+        agl=sim.agl,
+        p_wp_n=sim.p_wp_n,
+        wp_index=wps.index,
+        wp_count=wps.count,
+        p_o_n=inp.p_o_n,
+        p_o_dot_n=inp.p_o_dot_n,
+        obstacle_id=inp.obstacle_id,
+        is_uav=inp.is_uav,
+        valid=inp.valid,
+        in_box=inp.in_box,
+        p_g_n=inp.p_g_n,
+        p_g_dot_n=inp.p_g_dot_n,
+        q_nr=q_nr,
+        w_nr_r=w_nr_r,
+        Vd=Vd,
+        activity=activity,
+        t_frac=np.repeat(sim.t / time_limit, sim.n // n_envs),
+        plan=plan,
+        delta=sim.delta,
+        nb_rel=nb_rel,
+        nb_mask=nb_mask,
+    )
 
 
 def build_observations(

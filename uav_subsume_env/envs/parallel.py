@@ -21,10 +21,10 @@ from .observation import (
     build_observations,
     clearance_violation,
     make_layout,
-    neighbours,
     residual_commands,
     reward_terms,
     reward_weights,
+    sim_sources,
 )
 from .scenario import Scenario, make_scenario
 
@@ -547,8 +547,6 @@ class UavSubsumeParallelEnv(ParallelEnv):
     def _sources(self) -> ObsSources:
         sim, sc = self.sim, self.scenario
         U = sc.n_uavs
-        inp = sim.sensors
-        air = sim.air
         b = self._baseline()
         if b is None:
             q_nr = sim.q_nw
@@ -558,39 +556,8 @@ class UavSubsumeParallelEnv(ParallelEnv):
         else:
             out, ref = b
             q_nr, w_nr, Vd, act = ref.q_nr, ref.w_nr_r, out.Vd, out.activity
-        nb_rel, nb_mask = neighbours(inp.p_n, inp.v_n, sim.alive, 1, sc.n_neighbours)
-        wps = sim.guidance.state.waypoint
-        return ObsSources(
-            x=sim.x,
-            v_n=inp.v_n,
-            vr_n=inp.vr_n,
-            Va=air.Va,
-            alpha=air.alpha,
-            beta=air.beta,
-            x_w_n=inp.x_w_n,
-            q_nw=sim.q_nw,
-            wind_n=sim.wind_n,
-            agl=sim.agl,
-            p_wp_n=sim.p_wp_n,
-            wp_index=wps.index,
-            wp_count=wps.count,
-            p_o_n=inp.p_o_n,
-            p_o_dot_n=inp.p_o_dot_n,
-            obstacle_id=inp.obstacle_id,
-            is_uav=inp.is_uav,
-            valid=inp.valid,
-            in_box=inp.in_box,
-            p_g_n=inp.p_g_n,
-            p_g_dot_n=inp.p_g_dot_n,
-            q_nr=q_nr,
-            w_nr_r=w_nr,
-            Vd=Vd,
-            activity=act,
-            t_frac=np.full(U, float(sim.t[0]) / sc.time_limit),
-            plan=self._plan,
-            delta=sim.delta,
-            nb_rel=nb_rel,
-            nb_mask=nb_mask,
+        return sim_sources(
+            sim, 1, sc.n_neighbours, self._plan, sc.time_limit, q_nr, w_nr, Vd, act
         )
 
     def _observations(self) -> dict[str, NDArray]:

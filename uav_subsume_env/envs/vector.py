@@ -65,10 +65,10 @@ from .observation import (
     ObsSources,
     build_observations,
     clearance_violation,
-    neighbours,
     residual_commands,
     reward_terms,
     reward_weights,
+    sim_sources,
 )
 from .scenario import Scenario
 
@@ -244,10 +244,8 @@ class UavSubsumeVecEnv(VecEnv):
 
     # ------------------------------------------------------------------ observations
     def _sources(self) -> ObsSources:
-        sim, sc, U = self.sim, self.scenario, self.n_uavs
+        sim, sc = self.sim, self.scenario
         n = sim.n
-        inp = sim.sensors
-        air = sim.air
         out, ref = sim.guidance_out, sim.reference
         fresh = self._fresh
         if out is None or ref is None:
@@ -262,41 +260,16 @@ class UavSubsumeVecEnv(VecEnv):
             act = np.where(fresh[:, None], False, out.activity)
         else:
             q_nr, w_nr, Vd, act = ref.q_nr, ref.w_nr_r, out.Vd, out.activity
-        nb_rel, nb_mask = neighbours(
-            inp.p_n, inp.v_n, sim.alive, self.n_envs, sc.n_neighbours
-        )
-        wps = sim.guidance.state.waypoint
-        return ObsSources(
-            x=sim.x,
-            v_n=inp.v_n,
-            vr_n=inp.vr_n,
-            Va=air.Va,
-            alpha=air.alpha,
-            beta=air.beta,
-            x_w_n=inp.x_w_n,
-            q_nw=sim.q_nw,
-            wind_n=sim.wind_n,
-            agl=sim.agl,
-            p_wp_n=sim.p_wp_n,
-            wp_index=wps.index,
-            wp_count=wps.count,
-            p_o_n=inp.p_o_n,
-            p_o_dot_n=inp.p_o_dot_n,
-            obstacle_id=inp.obstacle_id,
-            is_uav=inp.is_uav,
-            valid=inp.valid,
-            in_box=inp.in_box,
-            p_g_n=inp.p_g_n,
-            p_g_dot_n=inp.p_g_dot_n,
-            q_nr=q_nr,
-            w_nr_r=w_nr,
-            Vd=Vd,
-            activity=act,
-            t_frac=np.repeat(sim.t / sc.time_limit, U),
-            plan=self._plan,
-            delta=sim.delta,
-            nb_rel=nb_rel,
-            nb_mask=nb_mask,
+        return sim_sources(
+            sim,
+            self.n_envs,
+            sc.n_neighbours,
+            self._plan,
+            sc.time_limit,
+            q_nr,
+            w_nr,
+            Vd,
+            act,
         )
 
     def _observations(self, O_all: NDArray | None = None) -> NDArray:
