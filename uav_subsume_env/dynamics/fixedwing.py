@@ -440,28 +440,22 @@ class _Work:
         if wind_n is None:
             self.wind.fill(0.0)
         else:
-            w = np.asarray(wind_n, dtype=np.float64)
-            if w.shape == (3,):
-                self.wind[...] = w[:, None]
-            elif w.shape == (self.n, 3):
-                self.wind[...] = w.T
-            else:
-                raise ValueError(
-                    f"wind_n must have shape ({self.n}, 3) or (3,), got {w.shape}"
-                )
-        if gust_b is None:
-            self.has_gust = False
+            self._load_rows(self.wind, wind_n, "wind_n")
+        self.has_gust = gust_b is not None
+        if self.has_gust:
+            self._load_rows(self.gust, gust_b, "gust_b")
+
+    def _load_rows(self, dst: FloatArray, a: ArrayLike, name: str) -> None:
+        """A (3,) or (n, 3) vector into the (3, n) rows ``dst``."""
+        a = np.asarray(a, dtype=np.float64)
+        if a.shape == (3,):
+            dst[...] = a[:, None]
+        elif a.shape == (self.n, 3):
+            dst[...] = a.T
         else:
-            g = np.asarray(gust_b, dtype=np.float64)
-            if g.shape == (3,):
-                self.gust[...] = g[:, None]
-            elif g.shape == (self.n, 3):
-                self.gust[...] = g.T
-            else:
-                raise ValueError(
-                    f"gust_b must have shape ({self.n}, 3) or (3,), got {g.shape}"
-                )
-            self.has_gust = True
+            raise ValueError(
+                f"{name} must have shape ({self.n}, 3) or (3,), got {a.shape}"
+            )
 
     def load_controls(self, D: FloatArray) -> None:
         """Per-step constants from control rows D (4, n) (any strides)."""

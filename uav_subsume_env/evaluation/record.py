@@ -42,7 +42,8 @@ COLLISION_NAMES: dict[int, str] = {
     COLLISION_UAV: "uav",
 }
 
-_ARRAYS = (
+# per-sample arrays (one row per recorded substep), then the per-episode ones
+_SAMPLE_KEYS = (
     "t",
     "p_n",
     "alive",
@@ -54,9 +55,8 @@ _ARRAYS = (
     "activity",
     "delta",
     "Va",
-    "waypoints_n",
-    "tops",
 )
+_ARRAYS = (*_SAMPLE_KEYS, "waypoints_n", "tops")
 
 
 @dataclass(frozen=True)
@@ -302,18 +302,3 @@ class RecordBuilder:
             raise ValueError("RecordBuilder: no samples")
         arrays = {k: np.stack(v) for k, v in self._rows.items()}
         return EpisodeRecord(**arrays, layers=self.layers, agents=agents, **extra)
-
-
-_SAMPLE_KEYS = (
-    "t",
-    "p_n",
-    "alive",
-    "arrived",
-    "collision_kind",
-    "uav_distance",
-    "wall_clearance",
-    "agl",
-    "activity",
-    "delta",
-    "Va",
-)
