@@ -552,6 +552,8 @@ class Simulator:
 
         # controllers
         mask_arg = None if emask.all() else amask
+        if mask_arg is None:  # nothing of the last episode's guidance stays visible
+            self._guid_out = self._ref = None
         self.guidance.set_waypoints(wp, R_sw=R_sw, count=count, mask=mask_arg)
         self.guidance.reset(mask_arg)
         self.governor.reset(mask_arg)
@@ -684,6 +686,7 @@ class Simulator:
         q_cmd: Any = None,
         Vd: ArrayLike | None = None,
         surfaces: ArrayLike | None = None,
+        shadow: bool = False,
     ) -> None:
         """Advance every env by one physics substep ``config.dt``.
 
@@ -701,7 +704,10 @@ class Simulator:
 
         ``Vd`` (n,) or scalar: desired airspeed [m/s] (default ``guidance.Vd``).
         Waypoint switching and arrival are tracked in every path. Dead aircraft are
-        frozen.
+        frozen. ``shadow``: with ``q_cmd`` or ``surfaces``, still run the baseline
+        guidance and governor (which also switch waypoints and keep the collision
+        latch), so that ``guidance_out`` and ``reference`` describe what the baseline
+        would do; otherwise they are None on those paths.
         """
         if not self._is_reset:
             raise RuntimeError("Simulator.substep called before reset")
@@ -716,16 +722,16 @@ class Simulator:
         tic("world")
 
         # guidance -> governor -> autopilot
-        if surfaces is None and q_cmd is None:
-            out = self.guidance(inp, residuals, Vd_arr)
+        baseline = surfaces is None and q_cmd is None
+        if baseline or shadow:
+            # the shadow describes the baseline: no residuals, its own speed
+            out = self.guidance(
+                inp, residuals if baseline else None, Vd_arr if baseline else None
+            )
             tic("guidance")
             ref = self.governor(out, inp)
             tic("governor")
             new_arr = out.arrived & self._alive
-            delta = self.autopilot(
-                x0, self._wind_n, ref.q_nr, ref.w_nr_r, ref.w_nr_r_dot, out.Vd, dt
-            )
-            tic("autopilot")
             self._guid_out, self._ref = out, ref
         else:
             st = self.guidance.state
@@ -734,6 +740,12 @@ class Simulator:
             new_arr = wps.arrived & self._alive
             self._guid_out = self._ref = None
             tic("guidance")
+        if baseline:
+            delta = self.autopilot(
+                x0, self._wind_n, ref.q_nr, ref.w_nr_r, ref.w_nr_r_dot, out.Vd, dt
+            )
+            tic("autopilot")
+        else:
             if surfaces is not None:
                 d = np.asarray(surfaces, np.float64)
                 if d.shape != (n, 4) or not np.all(np.isfinite(d)):

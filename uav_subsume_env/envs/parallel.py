@@ -222,7 +222,7 @@ class UavSubsumeParallelEnv(ParallelEnv):
             return None
         keep = (
             "sim", "agents", "_step_count", "_seed_seq", "_jitter_rng", "_traj",
-            "_clipped_total", "_shadow", "_returns", "_max_cycles", "_was_reset",
+            "_clipped_total", "_returns", "_max_cycles", "_was_reset",
         )  # fmt: skip
         return {k: self.__dict__[k] for k in keep if k in self.__dict__}
 
@@ -358,7 +358,6 @@ class UavSubsumeParallelEnv(ParallelEnv):
         self._step_count = 0
         self._clipped_total = np.zeros(U, np.int64)
         self._returns = np.zeros(U)
-        self._shadow = None
         self._traj = [self.sim.x[:, 0:3].copy()]
         self._was_reset = True
         obs = self._observations()
@@ -457,7 +456,6 @@ class UavSubsumeParallelEnv(ParallelEnv):
             if mode == "residual":
                 sim.substep(residuals=res, Vd=Vd)
             else:
-                self._run_shadow()
                 if mode == "guidance":
                     from uav_subsume_env.rotations import (
                         quat_from_rotvec,
@@ -465,9 +463,10 @@ class UavSubsumeParallelEnv(ParallelEnv):
                     )
 
                     qk = quat_multiply(q0, quat_from_rotvec(w_cmd * (k * dt)))
-                    sim.substep(q_cmd=(qk, w_cmd, np.zeros_like(w_cmd)), Vd=Vd)
+                    q_cmd = (qk, w_cmd, np.zeros_like(w_cmd))
+                    sim.substep(q_cmd=q_cmd, Vd=Vd, shadow=True)
                 else:
-                    sim.substep(surfaces=A)
+                    sim.substep(surfaces=A, shadow=True)
             ev = sim.events_this_substep
             crashed |= ev.crashed
             arrived |= ev.arrived
@@ -518,24 +517,11 @@ class UavSubsumeParallelEnv(ParallelEnv):
             self.render()
         return obs, rewards, terms_d, truncs, infos
 
-    def _run_shadow(self) -> None:
-        """In the guidance / surfaces modes, run the baseline guidance and governor on
-        the simulator's sensors (observation fields, and the collision latch that
-        keeps the latched building among the candidates, exactly as in residual
-        mode)."""
-        sim = self.sim
-        inp = sim.sensors
-        out = sim.guidance(inp, None)
-        ref = sim.governor(out, inp)
-        self._shadow = (out, ref)
-
     def _baseline(self):
-        if self._step_count == 0:  # the simulator still holds the last episode's
-            return None
-        if self.scenario.action_mode == "residual":
-            out, ref = self.sim.guidance_out, self.sim.reference
-            return (out, ref) if out is not None else None
-        return self._shadow
+        """The baseline's (guidance output, reference) of the last substep, or None
+        right after a reset (in guidance / surfaces modes: the simulator's shadow)."""
+        out, ref = self.sim.guidance_out, self.sim.reference
+        return (out, ref) if out is not None else None
 
     def _activity_dict(self, i: int) -> dict[str, bool]:
         b = self._baseline()

@@ -120,27 +120,20 @@ def _world_extras(env: Any) -> dict[str, Any]:
     }
 
 
-def _activity(sim: Any, env: Any) -> np.ndarray:
-    """(n, L) activity of the last substep (the baseline's shadow in other modes)."""
+def _activity(sim: Any) -> np.ndarray:
+    """(n, L) activity of the last substep (the baseline's shadow in other modes);
+    all off right after a reset, before any guidance step."""
     out = sim.guidance_out
-    if out is None:
-        shadow = getattr(env, "_shadow", None)
-        out = shadow[0] if shadow else None
     if out is None:
         return np.zeros((sim.n, len(sim.layers)), bool)
     return np.asarray(out.activity, bool)
 
 
-def _sample(
-    sim: Any, env: Any, alive_before: np.ndarray, initial: bool = False
-) -> dict[str, np.ndarray]:
+def _sample(sim: Any, alive_before: np.ndarray) -> dict[str, np.ndarray]:
     """All per-aircraft sample arrays of the simulator's current state, (n, ...).
 
     The UAV distance is taken among the aircraft alive *before* the substep, so the
     sample at which two UAVs collide (or one arrives) still has its true distance.
-    ``initial``: the state right after a reset, before any guidance step (the
-    simulator keeps the previous episode's guidance output until the first substep,
-    so activity is reported as all off here).
     """
     from uav_subsume_env.world import UrbanMap
 
@@ -157,9 +150,7 @@ def _sample(
         "uav_distance": d_uav,
         "wall_clearance": np.asarray(sim.wall_clearance),
         "agl": np.asarray(sim.agl),
-        "activity": (
-            np.zeros((sim.n, len(sim.layers)), bool) if initial else _activity(sim, env)
-        ),
+        "activity": _activity(sim),
         "delta": np.asarray(sim.delta),
         "Va": np.asarray(sim.air.Va),
     }
@@ -261,13 +252,13 @@ def run_episode(
     builder = RecordBuilder(U, tuple(sim.layers), spec.record_every)
     state = {"alive": np.array(sim.alive)}
 
-    def add(force: bool = False, initial: bool = False) -> None:
-        s = _sample(sim, base, state["alive"], initial)
+    def add(force: bool = False) -> None:
+        s = _sample(sim, state["alive"])
         changed = bool(np.any(s["alive"] != state["alive"]))
         state["alive"] = np.array(s["alive"])
         builder.add(float(sim.t[0]), **s, force=force or changed)
 
-    add(force=True, initial=True)
+    add(force=True)
     with _SubstepTap(sim, add):
         while env.agents:
             actions = policy.act(obs)
@@ -321,9 +312,9 @@ def _run_batched_impl(
     meta = _meta(spec, "batched", sc)
     extras = _world_extras(base)
 
-    def add(final: bool = False, boundary: bool = False, initial: bool = False) -> None:
+    def add(final: bool = False, boundary: bool = False) -> None:
         nonlocal prev_alive
-        s = _sample(sim, base, prev_alive, initial)
+        s = _sample(sim, prev_alive)
         t_env = np.asarray(sim.t)
         alive = s["alive"].reshape(E, U)
         changed = np.any(alive != prev_alive.reshape(E, U), axis=1)
@@ -351,7 +342,7 @@ def _run_batched_impl(
             if progress is not None:
                 progress(episode_metrics(records[e]))
 
-    add(initial=True)
+    add()
     for k in range(n_sub):
         sim.substep(residuals=residuals)
         add(final=k == n_sub - 1, boundary=(k + 1) % sc.substeps == 0)
