@@ -26,7 +26,7 @@ from .observation import (
     reward_weights,
     sim_sources,
 )
-from .scenario import Scenario, make_scenario
+from .scenario import Scenario, episode_streams, make_scenario
 
 __all__ = ["UavSubsumeParallelEnv", "parallel_env", "raw_env", "env"]
 
@@ -343,7 +343,7 @@ class UavSubsumeParallelEnv(ParallelEnv):
             if isinstance(seed, bool) or int(seed) != seed or seed < 0:
                 raise ValueError(f"seed must be an integer >= 0 or None, got {seed!r}")
             self._seed_seq = np.random.SeedSequence(int(seed))
-        turb_ss, jitter_ss = self._seed_seq.spawn(2)
+        turb_ss, jitter_ss = episode_streams(self._seed_seq)
         self._jitter_rng = np.random.default_rng(jitter_ss)
         sc, U = self.scenario, self.scenario.n_uavs
         p0, hd = sc.jittered_starts(self._p0, self._hd0, self._jitter_rng)

@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "episode_streams",
     "ACTION_MODES",
     "LAYOUTS",
     "RewardConfig",
@@ -566,6 +567,18 @@ class Scenario:
 ScenarioLike = Scenario | Callable[..., Scenario]
 
 _REGISTRY: dict[str, ScenarioLike] = {}
+
+
+def episode_streams(
+    seed_seq: np.random.SeedSequence,
+) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
+    """Split one episode's ``SeedSequence`` into (turbulence, start jitter) streams.
+
+    The one place that fixes this order: the PettingZoo env, the vector env and the
+    batched evaluation all draw an episode seeded ``s`` the same way.
+    """
+    turb_ss, jitter_ss = seed_seq.spawn(2)
+    return turb_ss, jitter_ss
 
 
 def register_scenario(name: str, scenario: ScenarioLike, *, overwrite: bool = False):

@@ -70,7 +70,7 @@ from .observation import (
     reward_weights,
     sim_sources,
 )
-from .scenario import Scenario
+from .scenario import Scenario, episode_streams
 
 __all__ = ["UavSubsumeVecEnv", "make_vec_env"]
 
@@ -205,7 +205,7 @@ class UavSubsumeVecEnv(VecEnv):
             if s is not None:
                 self._seed_seqs[e] = np.random.SeedSequence(s)
                 self._pending_seeds[e] = None
-            turb_ss, jitter_ss = self._seed_seqs[e].spawn(2)
+            turb_ss, jitter_ss = episode_streams(self._seed_seqs[e])
             turb.append(turb_ss)
             rng = np.random.default_rng(jitter_ss)
             p[i], hd[i] = sc.jittered_starts(self._p0, self._hd0, rng)

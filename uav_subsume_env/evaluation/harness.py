@@ -294,8 +294,10 @@ def _run_batched_impl(
     radii = np.asarray(base._radii)  # (W,)
     W = wps.shape[1]
     sim = Simulator(base.world, E, U, base.sim_config)
-    # the env spawns (turbulence, jitter) from SeedSequence(seed); turbulence first
-    turb = [np.random.SeedSequence(int(s)).spawn(2)[0] for s in seeds]
+    from uav_subsume_env.envs.scenario import episode_streams
+
+    # fresh sequences: the ones the env used have been spawned from by now
+    turb = [episode_streams(np.random.SeedSequence(int(s)))[0] for s in seeds]
     sim.reset(
         x0,
         np.broadcast_to(wps, (E, U, W, 3)),
