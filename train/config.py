@@ -76,7 +76,7 @@ class EnvSection:
         n_envs: M envs in the batched vector env.
         layers: guidance layer order with the residual slot(s); None: the
             scenario's default (residual below the safety layers).
-        respawn: restart finished UAVs alone (needs core support).
+        respawn: restart a finished UAV alone at a fresh start while the others fly on.
         overrides: more ``Scenario`` field overrides.
         rewards: ``RewardConfig`` fields (weights, margins).
     """

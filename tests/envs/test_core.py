@@ -147,6 +147,44 @@ def test_masked_reset_leaves_others_untouched_and_restarts_exactly():
     assert_same(snapshot(a, slice(0, U)), snapshot(fresh))
 
 
+def test_uav_mask_reset_restarts_one_uav_and_leaves_the_rest():
+    """Per-UAV respawn: the masked UAV restarts exactly at its start (state, wind
+    stream from its env's seed), every other aircraft and both env clocks run on."""
+    U = 3
+    a = paper_sim(2, [1, 2], U=U)
+    for _ in range(60):
+        a.substep()
+    before = snapshot(a)
+    t_before = a.t.copy()
+    x0 = np.broadcast_to(paper_x0(SimConfig(), U), (2, U, 13))
+    um = np.zeros((2, U), bool)
+    um[0, 1] = True
+    a.reset(x0, PAPER_WAYPOINTS, [7], env_mask=[True, False], uav_mask=um)
+    after = snapshot(a)
+    keep = np.ones(2 * U, bool)
+    keep[1] = False
+    for u, v in zip(before, after):
+        np.testing.assert_array_equal(u[keep], v[keep])
+    np.testing.assert_allclose(a.x[1], x0[0, 1], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(a.t, t_before)
+    assert a.alive[1] and a.wp_index[1] == 0
+    # its turbulence: UAV 1's stream of seed 7, as in a fresh env with seed 7
+    fresh = paper_sim(1, [7], U=U)
+    np.testing.assert_array_equal(a.wind_n[1], fresh.wind_n[1])
+
+
+def test_uav_mask_validation():
+    a = paper_sim(1, [0], U=2)
+    x0 = np.broadcast_to(paper_x0(SimConfig(), 2), (1, 2, 13))
+    with pytest.raises(ValueError, match="uav_mask must be a bool array"):
+        a.reset(x0, PAPER_WAYPOINTS, [1], uav_mask=np.ones((1, 3), bool))
+    with pytest.raises(ValueError, match="selects no UAV"):
+        a.reset(x0, PAPER_WAYPOINTS, [1], uav_mask=np.zeros((1, 2), bool))
+    b = Simulator(paper_layout(), 1, 2, SimConfig())
+    with pytest.raises(ValueError, match="first reset"):
+        b.reset(x0, PAPER_WAYPOINTS, [1], uav_mask=np.ones((1, 2), bool))
+
+
 def test_seeded_determinism():
     a, b, c = paper_sim(1, [5], U=2), paper_sim(1, [5], U=2), paper_sim(1, [6], U=2)
     for _ in range(50):

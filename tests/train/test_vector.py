@@ -247,13 +247,6 @@ def test_determinism_across_processes():
 
 
 def test_respawn_restarts_the_uav_alone():
-    from uav_subsume_env.envs.vector import _supports_uav_reset
-
-    probe = UavSubsumeVecEnv("city", n_envs=1, n_uavs=3, time_limit=1.0)
-    if not _supports_uav_reset(probe.sim):
-        with pytest.raises(NotImplementedError, match="uav_mask"):
-            UavSubsumeVecEnv("city", n_envs=1, respawn=True, n_uavs=3)
-        pytest.skip("core Simulator has no per-UAV reset (uav_mask) yet")
     venv = UavSubsumeVecEnv("city", n_envs=M, seed=SEED, respawn=True, **OV)
     o = venv.reset()
     for t in range(STEPS):

@@ -480,8 +480,9 @@ class Simulator:
         *,
         R_sw: ArrayLike | None = None,
         count: ArrayLike | None = None,
+        uav_mask: ArrayLike | None = None,
     ) -> None:
-        """Start (some) envs.
+        """Start (some) envs, or some UAVs of them.
 
         Args:
             x0: (E, U, 13) start states (rows of envs not in ``env_mask`` are ignored).
@@ -495,6 +496,10 @@ class Simulator:
             R_sw: optional (W,) or (E, U, W) switch radii [m]; default the guidance
                 config's ``R_sw`` and ``R_sw_final`` (last waypoint = arrival).
             count: optional (E, U) number of valid waypoints (padding beyond).
+            uav_mask: optional (E, U) bool: restart only these UAVs of the envs in
+                ``env_mask`` (respawn); the other UAVs fly on untouched and the envs'
+                step counters keep running. Each reset env's seed is spawned into U
+                streams as usual and the masked UAVs take theirs.
         """
         cfg, E, U, n = self.config, self.n_envs, self.n_uavs, self.n
         emask = (
@@ -522,6 +527,18 @@ class Simulator:
                 f"seeds must have {E} entries (or one per reset env, {len(envs)})"
             )
         amask = np.repeat(emask, U)  # aircraft mask
+        if uav_mask is not None:
+            if not self._is_reset:
+                raise ValueError("the first reset must include every UAV (no uav_mask)")
+            um = np.asarray(uav_mask)
+            if um.shape != (E, U) or um.dtype != bool:
+                raise ValueError(
+                    f"uav_mask must be a bool array of shape ({E}, {U}), got "
+                    f"{um.dtype} {um.shape}"
+                )
+            if not um[envs].any(axis=1).all():
+                raise ValueError("uav_mask selects no UAV of some env in env_mask")
+            amask &= um.reshape(n)
         wp = np.asarray(waypoints_n, np.float64)
         if wp.ndim == 4:
             if wp.shape[:2] != (E, U):
@@ -540,7 +557,8 @@ class Simulator:
         x0f = x0f.copy()
         x0f[:, 6:10] = q / np.linalg.norm(q, axis=1, keepdims=True)
         self._x = np.where(amask[:, None], x0f, self._x)
-        self._steps[envs] = 0
+        if uav_mask is None:
+            self._steps[envs] = 0
         self._alive[amask] = True
         self._arrived[amask] = False
         self._kind[amask] = COLLISION_NONE
@@ -551,7 +569,7 @@ class Simulator:
         self._events = SubstepEvents(np.zeros(n, bool), np.zeros(n, bool))
 
         # controllers
-        mask_arg = None if emask.all() else amask
+        mask_arg = None if amask.all() else amask
         if mask_arg is None:  # nothing of the last episode's guidance stays visible
             self._guid_out = self._ref = None
         self.guidance.set_waypoints(wp, R_sw=R_sw, count=count, mask=mask_arg)
@@ -561,8 +579,12 @@ class Simulator:
 
         # wind: one stream per UAV from the env's seed sequence
         rngs = []
-        for s in seeds:
-            rngs += [np.random.default_rng(c) for c in _seed_sequence(s).spawn(U)]
+        for e, s in zip(envs, seeds):
+            rngs += [
+                np.random.default_rng(c)
+                for u, c in enumerate(_seed_sequence(s).spawn(U))
+                if amask[e * U + u]
+            ]
         # airspeed for the stationary start and the low-pass: in the mean wind
         mean = np.asarray(cfg.mean_wind_n)
         Va0 = fw.air_data(self._x, mean).Va

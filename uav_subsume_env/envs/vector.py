@@ -28,7 +28,7 @@ run from the padding into the next real episode. Padding segments carry no
 itself, SB3 ``Monitor`` style, into ``infos[k]["episode"]``) count real UAV episodes
 only. Do **not** wrap it in ``VecMonitor``, which would count the padding segments.
 With ``respawn=True`` a finished UAV is instead restarted alone at a fresh start
-state (needs ``Simulator.reset(..., uav_mask=...)``; see :meth:`_respawn`), and its
+state (``Simulator.reset(..., uav_mask=...)``; see :meth:`_respawn`), and its
 env resets only at the time limit.
 
 **Seeding.** Env e owns a ``numpy.random.SeedSequence``; ``seed(s)`` (or
@@ -130,11 +130,6 @@ class UavSubsumeVecEnv(VecEnv):
         self.residual_slots = tmpl.residual_slots
         self.sim_config = tmpl.sim_config
         self.sim = Simulator(self.world, M, U, self.sim_config)
-        if respawn and not _supports_uav_reset(self.sim):
-            raise NotImplementedError(
-                "respawn=True needs Simulator.reset(..., uav_mask=...) (per-UAV "
-                "reset), which this core does not have yet"
-            )
         self.respawn = bool(respawn)
         self.render_mode = None
         obs_space = tmpl.observation_space(tmpl.possible_agents[0])
@@ -482,15 +477,6 @@ class UavSubsumeVecEnv(VecEnv):
 def _check_seed(seed: Any) -> None:
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be an integer >= 0 or None, got {seed!r}")
-
-
-def _supports_uav_reset(sim: Any) -> bool:
-    import inspect
-
-    try:
-        return "uav_mask" in inspect.signature(sim.reset).parameters
-    except (TypeError, ValueError):
-        return False
 
 
 def make_vec_env(
