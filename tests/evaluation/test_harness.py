@@ -38,7 +38,40 @@ def test_batched_engine_equals_the_pettingzoo_env():
     assert not np.array_equal(a[0].p_n, a[1].p_n)
 
 
-def test_batched_engine_refuses_other_policies():
+@pytest.mark.parametrize(
+    "scenario, policy, overrides",
+    [
+        # 7 UAVs, a per-episode random stream (one policy instance per episode)
+        ("paper", "random_residual", SHORT),
+        # the residual above the safety layers flies into the ground: the episodes
+        # end early, at different steps
+        (
+            "trap",
+            "adversarial:ground",
+            {
+                "time_limit": 12.0,
+                "start_jitter": (40.0, 5.0, 0.1),
+                "layers": ("waypoint", "collision", "ground", "residual", "wind"),
+            },
+        ),
+    ],
+)
+def test_batched_engine_with_a_learned_policy_equals_the_pettingzoo_env(
+    scenario, policy, overrides
+):
+    seeds = [3, 4, 5]
+    a = run_episodes(EvalSpec(scenario, policy, overrides, 5, "env"), seeds)
+    b = run_episodes(EvalSpec(scenario, policy, overrides, 5, "batched"), seeds)
+    assert [r.seed for r in b] == seeds
+    for ra, rb in zip(a, b):
+        for k in FIELDS:
+            np.testing.assert_array_equal(getattr(ra, k), getattr(rb, k), err_msg=k)
+    if scenario == "trap":
+        assert all(r.collision_kind[-1].any() for r in a)
+        assert len({float(r.t[-1]) for r in a}) > 1 and max(r.t[-1] for r in a) < 12
+
+
+def test_batched_engine_refuses_other_modes():
     with pytest.raises(ValueError, match="engine 'batched'"):
         run_episodes(
             EvalSpec(

@@ -185,6 +185,16 @@ class UavSubsumeVecEnv(VecEnv):
         self._pending_seeds = [int(seed) + e for e in range(self.n_envs)]
         return list(np.repeat(self._pending_seeds, self.n_uavs).tolist())
 
+    def seed_each(self, seeds: Sequence[int]) -> None:
+        """Seed env e with ``seeds[e]`` at the next :meth:`reset` (M seeds), the same
+        as ``parallel_env(...).reset(seed=seeds[e])`` for each env."""
+        seeds = list(seeds)
+        if len(seeds) != self.n_envs:
+            raise ValueError(f"seed_each needs {self.n_envs} seeds, got {len(seeds)}")
+        for s in seeds:
+            _check_seed(s)
+        self._pending_seeds = [int(s) for s in seeds]
+
     # ------------------------------------------------------------------ reset
     def _start_states(self, envs: NDArray[np.int64]) -> tuple[FloatArray, list]:
         """x0 (M, U, 13) for ``envs`` (other rows zero) and their turbulence seeds,

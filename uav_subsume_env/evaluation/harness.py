@@ -4,13 +4,16 @@ Two engines fly an episode, with identical results (tested):
 
 * ``"env"``: the PettingZoo env (``uav_subsume_env.parallel_env``) with any
   :class:`~uav_subsume_env.evaluation.policies.Policy`, one episode at a time;
-* ``"batched"``: for the baseline in the env's ``residual`` action mode (a zero
-  residual *is* the paper's controller, flown by the env's own inner loop), a chunk
-  of episodes runs as E envs of one batched
-  :class:`~uav_subsume_env.envs.core.Simulator`. The start states come from the
-  env's own ``reset(seed)``; the simulator guarantees that env e behaves the same
-  whatever the batch, so each episode is the one the PettingZoo env flies, at a
-  fraction of the cost (numpy call overhead is shared by the batch).
+* ``"batched"``: in the env's ``residual`` action mode, a chunk of episodes runs as
+  E envs of one batched :class:`~uav_subsume_env.envs.core.Simulator`. For the
+  baseline (a zero residual *is* the paper's controller, flown by the env's own inner
+  loop) the simulator runs alone, with the start states from the env's own
+  ``reset(seed)``; any other policy flies in the training vector env
+  (:class:`~uav_subsume_env.envs.vector.UavSubsumeVecEnv`, slot for slot the
+  PettingZoo env), handed each episode's live ``{agent: obs}`` as the env hands them.
+  The simulator guarantees that env e behaves the same whatever the batch, so each
+  episode is the one the PettingZoo env flies, at a fraction of the cost (numpy call
+  overhead is shared by the batch).
 
 ``engine="auto"`` picks ``batched`` when it applies. Episode i uses seed
 ``seed + i``; chunks of episodes go to ``workers`` processes (spawn context) and the
@@ -30,7 +33,7 @@ import multiprocessing as mp
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -53,6 +56,8 @@ __all__ = [
 
 ProgressFn = Callable[[EpisodeMetrics], None]
 TickFn = Callable[[float], None]  # fraction of a chunk's simulated time done
+#: ``runner(spec, chunks, keep_records, bar) -> {chunk index: (metrics, records)}``
+ChunkRunner = Callable[..., Mapping[int, tuple]]
 
 #: Policy specs that are the zero residual in the env's residual action mode.
 _ZERO_RESIDUAL_SPECS = ("baseline", "zero")
@@ -95,21 +100,24 @@ def make_env(spec: EvalSpec) -> Any:
 
 
 def _resolve_engine(spec: EvalSpec, env: Any) -> str:
+    """``"batched"``: all episodes of a chunk side by side in one simulator (the
+    residual action mode, any policy); ``"env"``: one PettingZoo episode at a time."""
     base = env.unwrapped if hasattr(env, "unwrapped") else env
-    batched_ok = (
-        spec.policy.partition(":")[0] in _ZERO_RESIDUAL_SPECS
-        and not spec.policy.partition(":")[2]
-        and base.scenario.action_mode == "residual"
-    )
+    batched_ok = base.scenario.action_mode == "residual"
     if spec.engine == "batched" and not batched_ok:
         raise ValueError(
-            "engine 'batched' flies only the baseline/zero policy in the residual "
-            f"action mode; got policy {spec.policy!r} in mode "
-            f"{base.scenario.action_mode!r} (use engine 'env')"
+            "engine 'batched' needs the residual action mode; got policy "
+            f"{spec.policy!r} in mode {base.scenario.action_mode!r} (use engine 'env')"
         )
     if spec.engine == "auto":
         return "batched" if batched_ok else "env"
     return spec.engine
+
+
+def _zero_residual(spec: EvalSpec) -> bool:
+    """The spec is the zero residual (the baseline flown by the env's inner loop)."""
+    name, _, arg = spec.policy.partition(":")
+    return name in _ZERO_RESIDUAL_SPECS and not arg
 
 
 def _world_extras(env: Any) -> dict[str, Any]:
@@ -355,6 +363,96 @@ def _run_batched_impl(
     return [r for r in records if r is not None]
 
 
+def _run_vector_impl(
+    spec: EvalSpec,
+    seeds: Sequence[int],
+    env: Any,
+    progress: ProgressFn | None = None,
+    tick: TickFn | None = None,
+) -> list[EpisodeRecord]:
+    """Fly the episodes of ``seeds`` side by side in the training vector env, each
+    env's live agents handed to the policy as the PettingZoo env hands them.
+
+    The vector env matches the PettingZoo env slot for slot (observations, resets,
+    seeds), and the policy sees the same ``{agent: obs}`` dicts in the same order, so
+    the records equal the ``env`` engine's. A policy that keeps per-episode state
+    (no ``stateless = True``) gets one instance per episode.
+    """
+    from uav_subsume_env.envs.vector import UavSubsumeVecEnv
+
+    from .policies import load_policy
+
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    sc = base.scenario
+    E, U = len(seeds), sc.n_uavs
+    venv = UavSubsumeVecEnv(spec.scenario, n_envs=E, **dict(spec.overrides))
+    venv.seed_each([int(s) for s in seeds])
+    obs = venv.reset()
+    first = load_policy(spec.policy, env)
+    if getattr(first, "stateless", False):
+        policies = [first] * E
+    else:
+        policies = [first] + [load_policy(spec.policy, env) for _ in range(E - 1)]
+    for pol, s in zip(policies, seeds):
+        _reset_policy(pol, int(s))
+    sim = venv.sim
+    agents = tuple(base.possible_agents)
+    wps = np.asarray(base._wps)
+    builders = [RecordBuilder(U, tuple(sim.layers), spec.record_every) for _ in seeds]
+    running = np.ones(E, bool)
+    records: list[EpisodeRecord | None] = [None] * E
+    meta = _meta(spec, "batched", sc)
+    extras = _world_extras(base)
+    state = {"alive": np.array(sim.alive)}
+
+    def add(force: bool = False) -> None:
+        s = _sample(sim, state["alive"])
+        t_env = np.asarray(sim.t)
+        changed = np.any((s["alive"] != state["alive"]).reshape(E, U), axis=1)
+        state["alive"] = np.array(s["alive"])
+        for e in np.flatnonzero(running):
+            sl = slice(e * U, (e + 1) * U)
+            builders[e].add(
+                float(t_env[e]),
+                **{k: v[sl] for k, v in s.items()},
+                force=bool(force or changed[e]),
+            )
+
+    add(force=True)
+    space = venv.action_space
+    A = np.zeros((E * U, int(np.prod(space.shape))), space.dtype)
+    n_steps, k = sc.steps_limit, 0
+    with _SubstepTap(sim, add):
+        while running.any():
+            A[:] = 0
+            alive = np.asarray(sim.alive)
+            for e in np.flatnonzero(running):
+                live = [u for u in range(U) if alive[e * U + u]]
+                acts = policies[e].act({agents[u]: obs[e * U + u] for u in live})
+                for u in live:
+                    A[e * U + u] = np.asarray(acts[agents[u]], space.dtype).reshape(-1)
+            obs, _, dones, _ = venv.step(A)
+            k += 1
+            env_done = dones.reshape(E, U).all(axis=1) & running
+            for e in np.flatnonzero(env_done):  # finished before the auto-reset
+                records[e] = builders[e].build(
+                    agents=agents,
+                    waypoints_n=wps,
+                    scenario=sc.name,
+                    seed=int(seeds[e]),
+                    meta=dict(meta),
+                    **extras,
+                )
+                running[e] = False
+                builders[e] = None  # type: ignore[call-overload]
+                if progress is not None:
+                    progress(episode_metrics(records[e]))
+            if tick is not None and k % 50 == 0:
+                tick(min(1.0, k / n_steps))
+    venv.close()
+    return [r for r in records if r is not None]
+
+
 def run_episodes(
     spec: EvalSpec,
     seeds: Sequence[int],
@@ -378,7 +476,8 @@ def run_episodes(
     env = make_env(spec)
     engine = _resolve_engine(spec, env)
     if engine == "batched":
-        recs = _run_batched_impl(spec, list(seeds), env, progress, tick)
+        impl = _run_batched_impl if _zero_residual(spec) else _run_vector_impl
+        recs = impl(spec, list(seeds), env, progress, tick)
         by_seed = {r.seed: r for r in recs}
         return [by_seed[int(s)] for s in seeds]
     policy = load_policy(spec.policy, env)
@@ -541,6 +640,7 @@ def evaluate(
     record_every: int = 10,
     progress: bool = True,
     keep_records: bool = False,
+    runner: ChunkRunner | None = None,
 ) -> EvaluationResult:
     """Evaluate ``policy`` on ``scenario`` over ``episodes`` seeds.
 
@@ -560,6 +660,10 @@ def evaluate(
         record_every: sample every this many physics substeps.
         progress: show a progress bar on stderr.
         keep_records: also return the :class:`EpisodeRecord` s (memory!).
+        runner: fly the chunks elsewhere: ``runner(spec, chunks, keep_records,
+            bar)`` returns ``{chunk index: _chunk_worker(...)'s result}`` and
+            feeds ``bar.message`` the workers' progress messages (e.g. Ray tasks,
+            :mod:`.ray_backend`); None: this process or a local process pool.
 
     Returns:
         :class:`EvaluationResult` with metrics in episode order.
@@ -580,7 +684,7 @@ def evaluate(
     # fail fast, in this process, on a bad scenario / override / policy
     env = make_env(spec)
     engine_used = _resolve_engine(spec, env)
-    if engine_used == "env":
+    if not (engine_used == "batched" and _zero_residual(spec)):
         from .policies import load_policy
 
         load_policy(policy, env)
@@ -602,7 +706,9 @@ def evaluate(
     t0 = time.monotonic()
     results: dict[int, tuple] = {}
     try:
-        if n_workers == 1:
+        if runner is not None:
+            results = dict(runner(spec, chunks, keep_records, bar))
+        elif n_workers == 1:
             for i, ch in enumerate(chunks):
                 recs = run_episodes(
                     spec,
@@ -654,4 +760,6 @@ def evaluate(
         "overrides": _plain(ov),
         "safety_limits": asdict(SAFETY_LIMITS),
     }
+    if runner is not None:
+        config["backend"] = str(getattr(runner, "name", type(runner).__name__))
     return EvaluationResult(config, mets, aggregate(mets), recs, wall)

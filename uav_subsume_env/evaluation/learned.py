@@ -68,6 +68,9 @@ class ArrayPolicy:
     """Base: batched ``act_array``; ``act`` maps ``{agent: obs}`` to actions."""
 
     name = "array"
+    #: True when ``act`` depends on the observations only (no per-episode state), so
+    #: that one instance may act for many episodes flown side by side.
+    stateless = True
 
     def __init__(self, env: Any) -> None:
         self.layout, self.agents, self.action_space = _env_info(env)
@@ -206,6 +209,7 @@ class RandomResidualPolicy(ArrayPolicy):
     """Uniform residual actions in ``[-scale, scale]`` (seeded per episode)."""
 
     name = "random_residual"
+    stateless = False  # its stream is seeded per episode
 
     def __init__(self, env: Any, scale: float = 1.0, seed: int | None = 0) -> None:
         super().__init__(env)
