@@ -12,6 +12,12 @@ A run folder (``runs/<name>-<time>/`` unless ``--run-dir``) gets ``config.json``
 ``best_model.zip``, and the final ``model.zip`` with its ``model.json`` sidecar, which
 the evaluation CLI loads as ``--policy sb3:runs/<run>/model.zip``.
 
+``--backend rllib`` trains the same config with RLlib PPO on Ray instead (one shared
+policy, env runners as Ray actors; :mod:`train.rllib`); its final checkpoint loads
+as ``--policy rllib:runs/<run>``::
+
+    python -m train --backend rllib --config train/configs/trap_escape_rllib.toml
+
 For the project CLI: ``train.cli.add_arguments(parser)`` adds these options to any
 ``argparse`` parser and ``train.cli.run(args)`` runs them.
 """
@@ -60,6 +66,41 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("-v", "--verbose", type=int, default=1)
+    p.add_argument(
+        "--backend",
+        choices=("sb3", "rllib"),
+        default="sb3",
+        help="sb3 (default): stable-baselines3 in this process; rllib: RLlib PPO on "
+        "Ray, one shared policy, env runners as Ray actors (needs the ray extra; "
+        "see train/rllib.py)",
+    )
+    p.add_argument(
+        "--num-env-runners",
+        type=int,
+        default=None,
+        metavar="N",
+        help="rllib: env-runner actors (default: the config's, else 2)",
+    )
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="rllib: an existing Ray cluster (auto, HOST:6379); default: a local Ray",
+    )
+    p.add_argument(
+        "--ray-num-cpus",
+        type=int,
+        default=None,
+        metavar="N",
+        help="rllib: CPUs of the local Ray started (default: all)",
+    )
+    p.add_argument(
+        "--max-iterations",
+        type=int,
+        default=None,
+        metavar="N",
+        help="rllib: stop after N training iterations (default: total_timesteps)",
+    )
     return p
 
 
@@ -254,10 +295,36 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    backend = getattr(args, "backend", "sb3")
+    rllib_only = ("num_env_runners", "ray_address", "ray_num_cpus", "max_iterations")
+    if backend != "rllib":
+        given = [o for o in rllib_only if getattr(args, o, None) is not None]
+        if given:
+            flags = ", ".join("--" + o.replace("_", "-") for o in given)
+            print(f"error: {flags} need --backend rllib", file=sys.stderr)
+            return 2
     if args.run_dir:
         run_dir = Path(args.run_dir)
     else:
         run_dir = Path(args.out) / f"{cfg.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if backend == "rllib":
+        from .rllib import train_rllib
+
+        try:
+            result = train_rllib(
+                cfg,
+                run_dir,
+                num_env_runners=args.num_env_runners,
+                ray_address=args.ray_address,
+                num_cpus=args.ray_num_cpus,
+                max_iterations=args.max_iterations,
+                verbose=args.verbose,
+            )
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print(json.dumps(result, indent=2, default=str))
+        return 0
     result = train(cfg, run_dir, progress=not args.no_progress, verbose=args.verbose)
     print(json.dumps(result, indent=2, default=str))
     return 0
@@ -267,6 +334,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m train``."""
     p = argparse.ArgumentParser(
         prog="python -m train",
-        description="Train a residual guidance layer with stable-baselines3.",
+        description="Train a residual guidance layer with stable-baselines3 "
+        "(default) or RLlib on Ray (--backend rllib).",
     )
     return run(add_arguments(p).parse_args(argv))

@@ -180,7 +180,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from uav_subsume_env.evaluation import evaluate
 
     _check_scenario(args.scenario)
-    res = evaluate(
+    kwargs: dict[str, Any] = dict(
         scenario=args.scenario,
         policy=args.policy,
         episodes=args.episodes,
@@ -191,6 +191,16 @@ def run_evaluate(args: argparse.Namespace) -> int:
         record_every=args.record_every,
         progress=not args.quiet,
     )
+    if args.backend == "ray":
+        from uav_subsume_env.evaluation.ray_backend import evaluate_ray
+
+        res = evaluate_ray(
+            address=args.ray_address, num_cpus=args.ray_num_cpus, **kwargs
+        )
+    else:
+        if args.ray_address is not None or args.ray_num_cpus is not None:
+            raise ValueError("--ray-address and --ray-num-cpus need --backend ray")
+        res = evaluate(**kwargs)
     paths = res.write(args.out)
     title = (
         f"{args.scenario} / {args.policy}: {args.episodes} episodes, seeds "
@@ -349,6 +359,27 @@ def build_parser() -> argparse.ArgumentParser:
         help="also draw the figures of the worst seed into OUT/figures",
     )
     p_eval.add_argument("--quiet", action="store_true", help="no progress bar")
+    p_eval.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local (default): worker processes on this machine; ray: one Ray task "
+        "per chunk of episodes (needs the ray extra), identical results",
+    )
+    p_eval.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="with --backend ray: an existing Ray cluster (auto, HOST:6379, "
+        "ray://HOST:10001); default: start a local Ray",
+    )
+    p_eval.add_argument(
+        "--ray-num-cpus",
+        type=_pos_int,
+        default=None,
+        metavar="N",
+        help="with --backend ray: CPUs of the local Ray started (default: all)",
+    )
     p_eval.set_defaults(func=run_evaluate)
 
     p_render = sub.add_parser(
@@ -414,9 +445,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_train = sub.add_parser(
         "train",
-        help="train a residual layer with stable-baselines3 (from a checkout)",
+        help="train a residual layer with stable-baselines3 or RLlib (from a "
+        "checkout)",
         description="Train a residual task (PPO/SAC/...) from a config file in "
-        "train/configs/; same options as 'python -m train'. Needs the checkout's "
+        "train/configs/ with stable-baselines3, or with RLlib on Ray (--backend "
+        "rllib); same options as 'python -m train'. Needs the checkout's "
         "train/ folder on the path (run from the repository root).",
     )
     if (Path.cwd() / "train" / "cli.py").is_file() and str(Path.cwd()) not in sys.path:

@@ -194,3 +194,17 @@ register_policy(
     "max residual rotation toward the ground or nearest obstacle "
     "(adversarial:ground|obstacle)",
 )
+
+
+def _load_rllib(arg: str | None, env: Any) -> Policy:
+    """Loader that imports :mod:`.rllib_policy` (ray, torch) only when used."""
+    from .rllib_policy import load_rllib_policy
+
+    return load_rllib_policy(arg, env)
+
+
+register_policy(
+    "rllib",
+    _load_rllib,
+    "an RLlib checkpoint (train --backend rllib; needs the ray extra): rllib:DIR",
+)

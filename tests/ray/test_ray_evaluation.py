@@ -1,0 +1,119 @@
+"""Evaluation sweeps as Ray tasks equal the local harness, bit for bit."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytest.importorskip("ray")
+
+from uav_subsume_env.cli import main  # noqa: E402
+from uav_subsume_env.evaluation import evaluate  # noqa: E402
+from uav_subsume_env.evaluation.ray_backend import (  # noqa: E402
+    evaluate_ray,
+    init_ray,
+    sweep_ray,
+)
+
+SHORT = {"time_limit": 6.0}
+
+
+def _dump(res) -> str:
+    """The metrics as exact JSON (floats by repr, NaN kept)."""
+    return json.dumps(
+        {"episodes": [m.to_dict() for m in res.episodes], "summary": res.summary},
+        sort_keys=True,
+    )
+
+
+def test_ray_sweep_equals_local_harness(ray_local, tmp_path):
+    seeds = dict(episodes=4, seed=3)
+    local = evaluate(
+        "trap", "baseline", workers=1, overrides=SHORT, progress=False, **seeds
+    )
+    remote = evaluate_ray("trap", "baseline", overrides=SHORT, progress=True, **seeds)
+    assert remote.config["backend"] == "ray"
+    assert "backend" not in local.config
+    assert [m.seed for m in remote.episodes] == [3, 4, 5, 6]
+    assert _dump(remote) == _dump(local)
+    # same chunking as a local run with the same worker count
+    assert remote.config["chunk_size"] == 2 and remote.config["workers"] == 2
+    lp, rp = local.write(tmp_path / "local"), remote.write(tmp_path / "ray")
+    for name in ("episodes", "uavs"):
+        key = next(k for k in lp if name in str(lp[k]))
+        assert rp[key].read_bytes() == lp[key].read_bytes()
+
+
+def test_ray_sweep_scenarios_x_policies(ray_local):
+    """scenarios x policies x seeds at once; a non-baseline policy equals local."""
+    out = sweep_ray(
+        ["trap", "paper_single"],
+        ["baseline", "random_residual:0.5"],
+        episodes=2,
+        seed=10,
+        overrides={"time_limit": 3.0},
+    )
+    assert list(out) == [
+        ("trap", "baseline"),
+        ("trap", "random_residual:0.5"),
+        ("paper_single", "baseline"),
+        ("paper_single", "random_residual:0.5"),
+    ]
+    local = evaluate(
+        "paper_single",
+        "random_residual:0.5",
+        episodes=2,
+        seed=10,
+        workers=1,
+        overrides={"time_limit": 3.0},
+        progress=False,
+    )
+    assert _dump(out[("paper_single", "random_residual:0.5")]) == _dump(local)
+    assert out[("trap", "baseline")].config["scenario"] == "trap"
+
+
+def test_connected_session_is_reused_not_restarted(ray_local):
+    assert init_ray() is False  # already connected: nothing started
+    addr = ray_local.get_runtime_context().gcs_address
+    res = evaluate_ray(
+        "trap", "baseline", episodes=1, address=addr, overrides=SHORT, progress=False
+    )
+    assert ray_local.is_initialized()  # not shut down: this call did not start it
+    assert res.episodes[0].seed == 0
+
+
+def test_cli_backend_ray(ray_local, tmp_path):
+    """``uav-subsume evaluate --backend ray`` writes what a local run writes."""
+    args = [
+        "evaluate",
+        "--scenario",
+        "trap",
+        "--episodes",
+        "2",
+        "--seed",
+        "1",
+        "--time-limit",
+        "6",
+        "--quiet",
+    ]
+    assert main([*args, "--workers", "1", "--out", str(tmp_path / "local")]) == 0
+    assert main([*args, "--backend", "ray", "--out", str(tmp_path / "ray")]) == 0
+    docs = {
+        k: json.loads((tmp_path / k / "summary.json").read_text())
+        for k in ("local", "ray")
+    }
+    assert docs["ray"]["config"]["backend"] == "ray"
+    for key in ("aggregate", "episodes"):
+        assert docs["ray"][key] == docs["local"][key]
+    for name in ("episodes.csv", "uavs.csv"):
+        assert (tmp_path / "ray" / name).read_bytes() == (
+            tmp_path / "local" / name
+        ).read_bytes()
+    assert ray_local.is_initialized()  # the CLI joined the session's Ray
+
+
+def test_cli_ray_flags_need_ray_backend(capsys):
+    rc = main(["evaluate", "--ray-address", "auto", "--episodes", "1"])
+    assert rc == 2
+    assert "--backend ray" in capsys.readouterr().err
