@@ -117,3 +117,32 @@ def test_cli_ray_flags_need_ray_backend(capsys):
     rc = main(["evaluate", "--ray-address", "auto", "--episodes", "1"])
     assert rc == 2
     assert "--backend ray" in capsys.readouterr().err
+
+
+def test_backend_ray_without_ray_is_a_clear_error(monkeypatch, tmp_path, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # 'import ray' now fails
+    rc = main(
+        [
+            "evaluate",
+            "--backend",
+            "ray",
+            "--scenario",
+            "trap",
+            "--episodes",
+            "1",
+            "--quiet",
+            "--out",
+            str(tmp_path / "ev"),
+        ]
+    )
+    assert rc == 2
+    assert "needs Ray: pip install -e '.[ray]'" in capsys.readouterr().err
+    from train.cli import main as train_main
+
+    rc = train_main(
+        ["--backend", "rllib", "--run-dir", str(tmp_path / "run"), "-v", "0"]
+    )
+    assert rc == 2
+    assert "needs Ray" in capsys.readouterr().err
