@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -122,6 +123,17 @@ def test_rllib_env_builds_from_plain_kwargs_and_runs_to_the_end():
     assert steps == 10 and truncs["__all__"] and not env.par_env.agents
     with pytest.raises(ValueError, match="unknown key"):
         make_parallel_env({"scenario": "trap", "time_limit": 3.0})
+
+
+@pytest.mark.parametrize("name", ["trap_escape_rllib", "paper_team_rllib"])
+def test_shipped_rllib_configs_build(name):
+    from train.config import load_config
+
+    path = Path(__file__).parents[2] / "train" / "configs" / f"{name}.toml"
+    conf = build_algorithm_config(load_config(path))
+    conf.validate()  # RLlib's own consistency checks (batch sizes, spaces, ...)
+    assert conf.env_config["overrides"]["layers"] == LAYERS
+    assert conf.num_env_runners == 2 and conf.policies.keys() == {"shared_policy"}
 
 
 def test_rllib_config_errors():
