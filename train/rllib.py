@@ -14,7 +14,8 @@ The config file is the SB3 backend's (:mod:`train.config`), read the RLlib way:
   ``total_timesteps`` (agent steps summed over UAVs, as in SB3: training stops at the
   first iteration that reaches it), ``device``, ``torch_threads`` (learner);
 * ``[env]``: ``scenario``, ``n_envs`` (= ``num_envs_per_env_runner``), ``layers``,
-  ``[env.overrides]``, ``[env.rewards]`` exactly as for SB3;
+  ``[env.overrides]``, ``[env.rewards]`` exactly as for SB3 (``respawn`` must stay
+  off; ``policy`` is SB3's and is not used here);
 * ``[algo_kwargs]``: ``PPOConfig.training`` arguments (``lr``, ``gamma``,
   ``lambda_``, ``train_batch_size_per_learner``, ``minibatch_size``, ``num_epochs``,
   ``clip_param``, ...), plus sub-tables named after an ``AlgorithmConfig`` method
@@ -93,6 +94,11 @@ def build_algorithm_config(
         raise ValueError(
             f"the rllib backend trains {', '.join(RLLIB_ALGOS)}; got algo "
             f"{cfg.algo!r} (use --backend sb3 for it)"
+        )
+    if cfg.env.respawn:
+        raise ValueError(
+            "env.respawn is a feature of the SB3 vector env; the rllib backend runs "
+            "whole PettingZoo episodes (set respawn = false)"
         )
     kw = dict(cfg.algo_kwargs)
     sections = {k: dict(kw.pop(k)) for k in _METHOD_SECTIONS if k in kw}

@@ -139,6 +139,8 @@ def test_shipped_rllib_configs_build(name):
 def test_rllib_config_errors():
     with pytest.raises(ValueError, match="rllib backend trains ppo"):
         build_algorithm_config(config_from_dict({"algo": "sac", "env": {}}))
+    with pytest.raises(ValueError, match="respawn"):
+        build_algorithm_config(config_from_dict({"env": {"respawn": True}}))
     bad = config_from_dict({"env": {}, "algo_kwargs": {"no_such_arg": 1}})
     with pytest.raises(ValueError, match="no_such_arg"):
         build_algorithm_config(bad)
