@@ -108,6 +108,10 @@ def build_algorithm_config(
         runners["num_env_runners"] = int(num_env_runners)
     runners.setdefault("num_env_runners", 2)
     runners.setdefault("num_envs_per_env_runner", cfg.env.n_envs)
+    # RLlib drops the samples of env runners slower than sample_timeout_s (60 s by
+    # default): an iteration of this simulator (~20-50 env steps/s per core) can take
+    # longer, so wait for every runner unless the config says otherwise
+    runners.setdefault("sample_timeout_s", None)
     learners = sections.pop("learners", {})
     device = cfg.device
     if device == "auto":
@@ -283,7 +287,14 @@ def train_rllib(
         try:
             while True:
                 result = algo.train()
-                steps = _agent_steps(result)
+                prev, steps = steps, _agent_steps(result)
+                if steps <= prev:
+                    print(
+                        f"warning: iteration {len(rows) + 1} sampled no agent steps "
+                        "(env runners slower than env_runners.sample_timeout_s?)",
+                        file=sys.stderr,
+                        flush=True,
+                    )
                 row = _iteration_row(result, steps, time.perf_counter() - t0)
                 rows.append(row)
                 with open(run_dir / "progress.jsonl", "a") as f:

@@ -84,7 +84,7 @@ class _StubParallel:
     def step(self, actions):
         self.k += 1
         last = self.k == 2
-        obs = {} if last else {a: np.zeros(2, np.float32) for a in self.agents}
+        obs = {a: np.zeros(2, np.float32) for a in self.agents}  # live at start
         terms = {a: last and a == "a" for a in self.agents}
         truncs = {a: last and a == "b" for a in self.agents}
         rew = dict.fromkeys(self.agents, 0.0)
@@ -125,6 +125,43 @@ def test_rllib_env_builds_from_plain_kwargs_and_runs_to_the_end():
         make_parallel_env({"scenario": "trap", "time_limit": 3.0})
 
 
+def test_rllib_episodes_with_uavs_leaving_at_different_steps():
+    """RLlib's own env runner (in this process) over 7 UAVs that crash one by one
+    (random surface commands): every agent leaves at its own step and the episode
+    ends when the last one does."""
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
+
+    from uav_subsume_env.envs.rllib import (
+        RLLIB_ENV_NAME,
+        SHARED_POLICY_ID,
+        register_rllib_env,
+        shared_policy_mapping,
+    )
+
+    register_rllib_env()
+    ov = {"action_mode": "surfaces", "time_limit": 12.0}
+    conf = (
+        PPOConfig()
+        .environment(RLLIB_ENV_NAME, env_config=env_config("paper", ov))
+        .multi_agent(
+            policies={SHARED_POLICY_ID}, policy_mapping_fn=shared_policy_mapping
+        )
+        .env_runners(num_env_runners=0, num_envs_per_env_runner=1)
+        .debugging(seed=0)
+    )
+    runner = MultiAgentEnvRunner(config=conf)
+    try:
+        (ep,) = runner.sample(num_episodes=1, random_actions=True)
+    finally:
+        runner.stop()
+    lens = {a: len(sa) for a, sa in ep.agent_episodes.items()}
+    assert ep.is_done and len(lens) == 7
+    assert len(set(lens.values())) > 1  # UAVs left at different steps
+    assert max(lens.values()) == ep.env_t <= 120
+    assert ep.agent_steps() == sum(lens.values())
+
+
 @pytest.mark.parametrize("name", ["trap_escape_rllib", "paper_team_rllib"])
 def test_shipped_rllib_configs_build(name):
     from train.config import load_config
@@ -134,6 +171,7 @@ def test_shipped_rllib_configs_build(name):
     conf.validate()  # RLlib's own consistency checks (batch sizes, spaces, ...)
     assert conf.env_config["overrides"]["layers"] == LAYERS
     assert conf.num_env_runners == 2 and conf.policies.keys() == {"shared_policy"}
+    assert conf.sample_timeout_s is None  # slow runners' samples are not dropped
 
 
 def test_rllib_config_errors():

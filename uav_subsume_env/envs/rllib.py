@@ -14,8 +14,10 @@ The wrapper is RLlib's own ``ParallelPettingZooEnv``, with one correction
 (:func:`rllib_env_class`): RLlib sets ``terminateds["__all__"]`` only when
 *every* agent of the step terminated and ``truncateds["__all__"]`` only when every
 one truncated, so a step at the time limit in which one UAV arrives (terminated) and
-the others are cut off (truncated) would end the PettingZoo episode without RLlib
-seeing its end. Here ``__all__`` is set from the env's own live-agent list: the
+the others are cut off (truncated) would end the PettingZoo episode with both
+``__all__`` False. RLlib's vector env (``SyncVectorMultiAgentEnv``) auto-resets on
+``__all__`` only, so its next step would go to the finished env (which raises).
+Here ``__all__`` is set from the env's own live-agent list: the
 episode is over when no agent is left; it is a termination when every agent of the
 last step terminated, else a truncation.
 
