@@ -203,10 +203,18 @@ def format_markdown(
     ]
     for d in diffs:
         f = ".4f" if d.metric == "effort_surfaces" else ".1f"
+
+        def val(mean: float, med: float, f: str = f) -> str:
+            return "-" if math.isnan(mean) else f"{mean:{f}} ({med:{f}})"
+
+        if d.pairs:
+            diff = f"{d.diff:+{f}} [{d.low:+{f}}, {d.high:+{f}}]"
+            lower = f"{100 * d.cand_lower:.0f} %"
+        else:
+            diff, lower = "no flight arrived under both", "-"
         out.append(
-            f"| {_LABELS[d.metric]} | {d.mean_base:{f}} ({d.median_base:{f}}) | "
-            f"{d.mean_cand:{f}} ({d.median_cand:{f}}) | {d.diff:+{f}} "
-            f"[{d.low:+{f}}, {d.high:+{f}}] | {d.pairs} | {100 * d.cand_lower:.0f} % |"
+            f"| {_LABELS[d.metric]} | {val(d.mean_base, d.median_base)} | "
+            f"{val(d.mean_cand, d.median_cand)} | {diff} | {d.pairs} | {lower} |"
         )
     return "\n".join(out)
 
