@@ -73,14 +73,44 @@ def test_ray_sweep_scenarios_x_policies(ray_local):
     assert out[("trap", "baseline")].config["scenario"] == "trap"
 
 
-def test_connected_session_is_reused_not_restarted(ray_local):
-    assert init_ray() is False  # already connected: nothing started
+def test_existing_cluster_by_address(ray_local, tmp_path):
+    """Another driver joins the session's Ray by its (loopback) address; this
+    process, already connected, reuses its connection and does not shut it down."""
+    import subprocess
+    import sys
+
     addr = ray_local.get_runtime_context().gcs_address
+    assert init_ray() is False  # already connected: nothing started
     res = evaluate_ray(
         "trap", "baseline", episodes=1, address=addr, overrides=SHORT, progress=False
     )
-    assert ray_local.is_initialized()  # not shut down: this call did not start it
-    assert res.episodes[0].seed == 0
+    assert ray_local.is_initialized() and res.episodes[0].seed == 0
+    out = tmp_path / "joined"
+    cmd = [
+        sys.executable,
+        "-m",
+        "uav_subsume_env.cli",
+        "evaluate",
+        "--backend",
+        "ray",
+        "--ray-address",
+        addr,
+        "--scenario",
+        "trap",
+        "--episodes",
+        "1",
+        "--time-limit",
+        "6",
+        "--quiet",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads((out / "summary.json").read_text())
+    here = json.loads(res.write(tmp_path / "here")["json"].read_text())
+    assert doc["config"]["backend"] == here["config"]["backend"] == "ray"
+    assert doc["episodes"] == here["episodes"]
 
 
 def test_cli_backend_ray(ray_local, tmp_path):
