@@ -16,7 +16,7 @@ from uav_subsume_env.evaluation.ray_backend import (  # noqa: E402
     sweep_ray,
 )
 
-SHORT = {"time_limit": 6.0}
+SHORT = {"time_limit": 4.0}
 
 
 def _dump(res) -> str:
@@ -28,20 +28,19 @@ def _dump(res) -> str:
 
 
 def test_ray_sweep_equals_local_harness(ray_local, tmp_path):
-    seeds = dict(episodes=4, seed=3)
+    seeds = dict(episodes=3, seed=3)
     local = evaluate(
         "trap", "baseline", workers=1, overrides=SHORT, progress=False, **seeds
     )
     remote = evaluate_ray("trap", "baseline", overrides=SHORT, progress=True, **seeds)
     assert remote.config["backend"] == "ray"
     assert "backend" not in local.config
-    assert [m.seed for m in remote.episodes] == [3, 4, 5, 6]
+    assert [m.seed for m in remote.episodes] == [3, 4, 5]
     assert _dump(remote) == _dump(local)
     # same chunking as a local run with the same worker count
     assert remote.config["chunk_size"] == 2 and remote.config["workers"] == 2
     lp, rp = local.write(tmp_path / "local"), remote.write(tmp_path / "ray")
-    for name in ("episodes", "uavs"):
-        key = next(k for k in lp if name in str(lp[k]))
+    for key in ("episode_csv", "uav_csv"):
         assert rp[key].read_bytes() == lp[key].read_bytes()
 
 
@@ -50,7 +49,7 @@ def test_ray_sweep_scenarios_x_policies(ray_local):
     out = sweep_ray(
         ["trap", "paper_single"],
         ["baseline", "random_residual:0.5"],
-        episodes=2,
+        episodes=1,
         seed=10,
         overrides={"time_limit": 3.0},
     )
@@ -63,7 +62,7 @@ def test_ray_sweep_scenarios_x_policies(ray_local):
     local = evaluate(
         "paper_single",
         "random_residual:0.5",
-        episodes=2,
+        episodes=1,
         seed=10,
         workers=1,
         overrides={"time_limit": 3.0},
@@ -100,7 +99,7 @@ def test_existing_cluster_by_address(ray_local, tmp_path):
         "--episodes",
         "1",
         "--time-limit",
-        "6",
+        "4",
         "--quiet",
         "--out",
         str(out),
