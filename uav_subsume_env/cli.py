@@ -144,8 +144,9 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
         "--engine",
         choices=("auto", "env", "batched"),
         default="auto",
-        help="auto (default): batched simulator for the baseline in residual mode, "
-        "else the PettingZoo env; results are identical",
+        help="auto (default): batched (a chunk of episodes side by side in one "
+        "simulator) in the residual action mode, else the PettingZoo env one "
+        "episode at a time; results are identical",
     )
     p.add_argument(
         "--record-every",
