@@ -210,6 +210,14 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument(
         "--placements", nargs="+", default=["below", "above"], choices=PLACEMENTS
     )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="scenario override (VALUE is JSON when it parses), e.g. "
+        "residual_speed=true for a model trained with a speed offset",
+    )
     p.add_argument("--out", default=None, help="write safety.json and safety.txt here")
     return p
 
@@ -218,6 +226,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m train.safety``; exit 1 when the property fails."""
     args = add_arguments(argparse.ArgumentParser(description=__doc__)).parse_args(argv)
     ov: dict[str, Any] = {}
+    for item in args.set:
+        key, sep, val = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"error: --set needs KEY=VALUE, got {item!r}")
+        if key == "layers":
+            raise SystemExit("error: --set layers: the placements set the layers")
+        try:
+            ov[key] = json.loads(val)
+        except ValueError:
+            ov[key] = val
     if args.time_limit is not None:
         ov["time_limit"] = float(args.time_limit)
     if args.max_angle is not None:

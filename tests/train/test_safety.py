@@ -3,6 +3,7 @@ safety layers causes no more collisions than the baseline; above them, it does."
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -58,3 +59,20 @@ def test_check_property_logic():
     assert check_property(rows, strict=True)["below_safe"] is False
     rows[1] = row("below", "random_residual", 0, 9)  # 9/50 vs 1/50: significant
     assert check_property(rows)["below_safe"] is False
+
+
+def test_cli_overrides(tmp_path):
+    from train.safety import main
+
+    with pytest.raises(SystemExit, match="KEY=VALUE"):
+        main(["--set", "residual_speed"])
+    with pytest.raises(SystemExit, match="placements set the layers"):
+        main(["--set", "layers=[]"])
+    rc = main(
+        ["--scenario", "paper_single", "--seeds", "1", "--time-limit", "1",
+         "--policies", "zero", "random_residual", "--placements", "below",
+         "--set", "residual_speed=true", "--out", str(tmp_path)]
+    )  # fmt: skip
+    assert rc == 0
+    cfg = json.loads((tmp_path / "safety.json").read_text())["config"]
+    assert cfg["set"] == ["residual_speed=true"]
