@@ -199,3 +199,30 @@ def test_filter_step_response(method):
     for k in range(400):
         st = filter_step(st, np.full((1, 1), 2.0 * k * dt), dt, w, method=method)
     assert math.isclose(st.x_dot[0, 0], 2.0, rel_tol=1e-3)
+
+
+@pytest.mark.parametrize("speed_subsumption", [True, False])
+def test_residual_speed_is_subsumed_by_active_safety_layers(speed_subsumption):
+    """A residual's airspeed command obeys the same priority as its rotation: while
+    collision or ground avoidance (above the slot) is active it may slow the UAV but
+    not speed it up beyond Vd; with the slot above them nothing is capped."""
+    cfg = replace(CFG, speed_subsumption=speed_subsumption)
+    p, v, p_o = _scenario()
+    below = ("waypoint", "residual", "collision", "ground", "wind")
+    above = ("waypoint", "collision", "ground", "residual", "wind")
+    for layers in (below, above):
+        g = SubsumptionGuidance(
+            cfg, 4, layers=layers, waypoints_n=[[0, 3200, 0], [0, 6500, -1000]]
+        )
+        i_safe = [layers.index("collision"), layers.index("ground")]
+        seen = np.zeros(4, bool)
+        for k in range(40):
+            inp = make_input(p + v * 0.01 * k, v, p_o_n=p_o, wind_n=[10.0, 0, 0])
+            fast = g(inp, np.zeros((4, 3)), Vd=np.array([60.0, 60.0, 60.0, 60.0]))
+            slow = g(inp, np.zeros((4, 3)), Vd=42.0)
+            safe = fast.activity[:, i_safe].any(axis=1)
+            seen |= safe
+            capped = safe & speed_subsumption & (layers == below)
+            np.testing.assert_array_equal(fast.Vd, np.where(capped, CFG.Vd, 60.0))
+            np.testing.assert_array_equal(slow.Vd, 42.0)  # slowing down is allowed
+        assert seen[:2].all() and not seen[3]  # aircraft 0, 1 engaged; 3 free

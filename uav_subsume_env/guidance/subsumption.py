@@ -93,6 +93,8 @@ BoolArray = NDArray[np.bool_]
 
 DEFAULT_LAYERS: tuple[str, ...] = ("waypoint", "collision", "ground", "wind")
 TASK_NAMES: tuple[str, ...] = ("waypoint", "collision", "ground", "wind")
+#: Safety layers whose activity subsumes a lower residual's airspeed command.
+SPEED_GATE_LAYERS: tuple[str, ...] = ("collision", "ground")
 _RESIDUAL = re.compile(r"residual(_[A-Za-z0-9_]+)?")
 
 
@@ -492,6 +494,18 @@ class SubsumptionGuidance:
         self.config, self.n = config, int(n)
         self.layers = validate_layers(layers)
         self.residual_layers = _residual_names(self.layers)
+        # safety layers that outrank the lowest residual slot (speed subsumption)
+        res_idx = [
+            i for i, name in enumerate(self.layers) if name in self.residual_layers
+        ]
+        self._speed_gate = np.array(
+            [
+                i
+                for i, name in enumerate(self.layers)
+                if name in SPEED_GATE_LAYERS and res_idx and i > min(res_idx)
+            ],
+            np.int64,
+        )
         self.state = initial_state(self.n, self.layers, config)
         if waypoints_n is not None:
             self.set_waypoints(waypoints_n)
@@ -543,6 +557,9 @@ class SubsumptionGuidance:
             inp: sensor arrays, first axis n.
             residuals: rotation vectors for the residual slots (see :func:`compose`).
             Vd: optional (n,) or scalar desired airspeed [m/s]; default ``config.Vd``.
+                With ``config.speed_subsumption`` it is capped at ``config.Vd``
+                while a safety layer above the lowest residual slot is active (a
+                residual's speed command is subsumed like its rotation).
 
         Returns:
             :class:`GuidanceOutput`.
@@ -567,6 +584,9 @@ class SubsumptionGuidance:
         Vd_arr = np.broadcast_to(
             np.asarray(cfg.Vd if Vd is None else Vd, np.float64), (self.n,)
         ).copy()
+        if Vd is not None and cfg.speed_subsumption and self._speed_gate.size:
+            gated = res.activity[:, self._speed_gate].any(axis=1)
+            Vd_arr = np.where(gated, np.minimum(Vd_arr, cfg.Vd), Vd_arr)
         wps = st.waypoint
         return GuidanceOutput(
             q_nd=q_nd,

@@ -207,6 +207,11 @@ class GuidanceConfig:
     residual_max_angle: float = math.radians(30.0)  # clip on |rotvec| [rad]
     residual_rate: str = "zero"  # "zero" or "difference" (filtered difference)
     residual_filter_omega: float = 10.0  # filter on the differenced rate [rad/s]
+    # a residual's airspeed command is subsumed like its rotation: while a safety
+    # task (collision, ground) ranked above the lowest residual slot is active, the
+    # commanded airspeed is capped at Vd (the speed the safety layers are designed
+    # for; slowing down stays allowed). False: the command passes unchanged.
+    speed_subsumption: bool = True
     paper_literal: bool = False
     governor: GovernorConfig = field(default_factory=GovernorConfig)
 
