@@ -25,3 +25,20 @@ def test_trap_model_escapes_where_the_baseline_crashes():
     (m,) = learned.episodes[0].uavs
     assert b.collided and b.collision_kind == "building"
     assert not m.collided and m.min_wall_clearance > 100.0
+
+
+def test_fast_model_flies_faster_than_the_baseline():
+    kw = dict(
+        episodes=1,
+        seed=0,
+        workers=1,
+        progress=False,
+        overrides={"time_limit": 15.0, "residual_speed": True},
+        keep_records=True,
+    )
+    base = evaluate("paper_single", "baseline", **kw)
+    fast = evaluate("paper_single", f"sb3:{MODELS / 'paper_fast_ppo.zip'}", **kw)
+    va_b = float(base.records[0].Va[50:].mean())  # after the first 5 s
+    va_f = float(fast.records[0].Va[50:].mean())
+    assert abs(va_b - 50.0) < 1.0 and va_f > va_b + 3.0
+    assert not fast.episodes[0].uavs[0].collided
