@@ -274,6 +274,8 @@ def compare(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m train.compare``."""
+    from uav_subsume_env.cli import parse_override
+
     p = argparse.ArgumentParser(
         prog="python -m train.compare",
         description="Baseline vs a learned residual on the same seeds.",
@@ -286,6 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument(
         "--set",
+        type=parse_override,
         action="append",
         default=[],
         metavar="KEY=VALUE",
@@ -293,15 +296,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
-    ov: dict[str, Any] = {}
-    for item in a.set:
-        key, sep, val = item.partition("=")
-        if not sep or not key:
-            p.error(f"--set needs KEY=VALUE, got {item!r}")
-        try:
-            ov[key] = json.loads(val)
-        except ValueError:
-            ov[key] = val
+    ov: dict[str, Any] = dict(a.set)
     try:
         rep = compare(
             a.scenario, a.policy, a.baseline, a.episodes, a.seed, ov, a.workers, a.out

@@ -194,6 +194,8 @@ def format_table(rows: Sequence[SafetyRow]) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """CLI options of ``python -m train.safety``."""
+    from uav_subsume_env.cli import parse_override
+
     p.add_argument("--scenario", default="trap", help="scenario (default trap)")
     p.add_argument("--seeds", type=int, default=16, help="episodes per cell")
     p.add_argument("--seed", type=int, default=0, help="first seed")
@@ -212,6 +214,7 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--set",
+        type=parse_override,
         action="append",
         default=[],
         metavar="KEY=VALUE",
@@ -226,16 +229,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m train.safety``; exit 1 when the property fails."""
     args = add_arguments(argparse.ArgumentParser(description=__doc__)).parse_args(argv)
     ov: dict[str, Any] = {}
-    for item in args.set:
-        key, sep, val = item.partition("=")
-        if not sep or not key:
-            raise SystemExit(f"error: --set needs KEY=VALUE, got {item!r}")
+    for key, val in args.set:
         if key == "layers":
             raise SystemExit("error: --set layers: the placements set the layers")
-        try:
-            ov[key] = json.loads(val)
-        except ValueError:
-            ov[key] = val
+        ov[key] = val
     if args.time_limit is not None:
         ov["time_limit"] = float(args.time_limit)
     if args.max_angle is not None:

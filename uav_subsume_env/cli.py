@@ -81,8 +81,9 @@ def _jitter(text: str) -> tuple[float, float, float]:
     return (vals[0], vals[1], math.radians(vals[2]))
 
 
-def _override(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE``; VALUE parsed as JSON when it can be (numbers, lists, true)."""
+def parse_override(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` (argparse type); VALUE parsed as JSON when it can be (numbers,
+    lists as tuples, true, objects), else kept as the string."""
     key, sep, value = text.partition("=")
     if not sep or not key:
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
@@ -132,7 +133,7 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--set",
-        type=_override,
+        type=parse_override,
         action="append",
         default=[],
         metavar="KEY=VALUE",
@@ -446,8 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_train = sub.add_parser(
         "train",
-        help="train a residual layer with stable-baselines3 or RLlib (from a "
-        "checkout)",
+        help="train a residual layer with stable-baselines3 or RLlib (from a checkout)",
         description="Train a residual task (PPO/SAC/...) from a config file in "
         "train/configs/ with stable-baselines3, or with RLlib on Ray (--backend "
         "rllib); same options as 'python -m train'. Needs the checkout's "

@@ -64,7 +64,7 @@ def test_check_property_logic():
 def test_cli_overrides(tmp_path):
     from train.safety import main
 
-    with pytest.raises(SystemExit, match="KEY=VALUE"):
+    with pytest.raises(SystemExit):  # argparse: "expected KEY=VALUE"
         main(["--set", "residual_speed"])
     with pytest.raises(SystemExit, match="placements set the layers"):
         main(["--set", "layers=[]"])
@@ -75,4 +75,4 @@ def test_cli_overrides(tmp_path):
     )  # fmt: skip
     assert rc == 0
     cfg = json.loads((tmp_path / "safety.json").read_text())["config"]
-    assert cfg["set"] == ["residual_speed=true"]
+    assert cfg["set"] == [["residual_speed", True]]
