@@ -495,14 +495,16 @@ class SubsumptionGuidance:
         self.layers = validate_layers(layers)
         self.residual_layers = _residual_names(self.layers)
         # safety layers that outrank the lowest residual slot (speed subsumption)
-        res_idx = [
-            i for i, name in enumerate(self.layers) if name in self.residual_layers
-        ]
+        lay = self.layers
+        lowest = min(
+            (i for i, name in enumerate(lay) if name in self.residual_layers),
+            default=len(lay),
+        )
         self._speed_gate = np.array(
             [
                 i
-                for i, name in enumerate(self.layers)
-                if name in SPEED_GATE_LAYERS and res_idx and i > min(res_idx)
+                for i, name in enumerate(lay)
+                if name in SPEED_GATE_LAYERS and i > lowest
             ],
             np.int64,
         )
