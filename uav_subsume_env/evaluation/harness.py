@@ -281,6 +281,71 @@ def run_episode(
     )
 
 
+class _ChunkRecorder:
+    """The records of E episodes flown side by side in one simulator (batched
+    engines): every substep's sample goes to the running episodes' builders; an
+    episode's record is built once, when it ends."""
+
+    def __init__(
+        self,
+        spec: EvalSpec,
+        base: Any,
+        sim: Any,
+        seeds: Sequence[int],
+        progress: ProgressFn | None,
+    ) -> None:
+        sc = base.scenario
+        self.sim, self.seeds, self.progress = sim, list(seeds), progress
+        self.E, self.U = len(self.seeds), sc.n_uavs
+        self.builders: list[RecordBuilder | None] = [
+            RecordBuilder(self.U, tuple(sim.layers), spec.record_every)
+            for _ in self.seeds
+        ]
+        self.running = np.ones(self.E, bool)
+        self.records: list[EpisodeRecord | None] = [None] * self.E
+        self.prev_alive = np.array(sim.alive)
+        self._build = dict(
+            agents=tuple(sc.agents),
+            waypoints_n=np.asarray(base._wps),
+            scenario=sc.name,
+            **_world_extras(base),
+        )
+        self._meta = _meta(spec, "batched", sc)
+
+    def add(self, force: bool = False) -> np.ndarray:
+        """Sample the simulator now; returns (E, U) alive. A sample is kept when due,
+        when ``force``, or when some UAV of its episode died or arrived."""
+        E, U = self.E, self.U
+        s = _sample(self.sim, self.prev_alive)
+        t_env = np.asarray(self.sim.t)
+        alive = s["alive"].reshape(E, U)
+        changed = np.any(alive != self.prev_alive.reshape(E, U), axis=1)
+        for e in np.flatnonzero(self.running):
+            sl = slice(e * U, (e + 1) * U)
+            self.builders[e].add(  # type: ignore[union-attr]
+                float(t_env[e]),
+                **{k: v[sl] for k, v in s.items()},
+                force=bool(changed[e] or force),
+            )
+        self.prev_alive = np.array(s["alive"])
+        return alive
+
+    def finish(self, done: np.ndarray) -> None:
+        """Build the records of the running episodes where ``done`` (E,) is True."""
+        for e in np.flatnonzero(done & self.running):
+            rec = self.builders[e].build(  # type: ignore[union-attr]
+                seed=int(self.seeds[e]), meta=dict(self._meta), **self._build
+            )
+            self.records[e] = rec
+            self.running[e] = False
+            self.builders[e] = None
+            if self.progress is not None:
+                self.progress(episode_metrics(rec))
+
+    def result(self) -> list[EpisodeRecord]:
+        return [r for r in self.records if r is not None]
+
+
 def _run_batched_impl(
     spec: EvalSpec,
     seeds: Sequence[int],
@@ -315,52 +380,22 @@ def _run_batched_impl(
     R = sim.n_residual_slots
     residuals = np.zeros((E * U, R, 3)) if R else None
     n_sub = sc.steps_limit * sc.substeps
-    builders = [RecordBuilder(U, tuple(sim.layers), spec.record_every) for _ in seeds]
-    prev_alive = np.array(sim.alive)
-    running = np.ones(E, bool)
-    records: list[EpisodeRecord | None] = [None] * E
-    meta = _meta(spec, "batched", sc)
-    extras = _world_extras(base)
+    rec = _ChunkRecorder(spec, base, sim, seeds, progress)
 
     def add(final: bool = False, boundary: bool = False) -> None:
-        nonlocal prev_alive
-        s = _sample(sim, prev_alive)
-        t_env = np.asarray(sim.t)
-        alive = s["alive"].reshape(E, U)
-        changed = np.any(alive != prev_alive.reshape(E, U), axis=1)
-        for e in np.flatnonzero(running):
-            sl = slice(e * U, (e + 1) * U)
-            builders[e].add(
-                float(t_env[e]),
-                **{k: v[sl] for k, v in s.items()},
-                force=bool(changed[e] or final),
-            )
-        prev_alive = np.array(s["alive"])
+        alive = rec.add(force=final)
         # like the env, an episode ends at an agent-step boundary
-        done = running & ((~alive.any(axis=1) & boundary) | final)
-        for e in np.flatnonzero(done):
-            records[e] = builders[e].build(
-                agents=tuple(sc.agents),
-                waypoints_n=wps,
-                scenario=sc.name,
-                seed=int(seeds[e]),
-                meta=dict(meta),
-                **extras,
-            )
-            running[e] = False
-            builders[e] = None  # type: ignore[call-overload]
-            if progress is not None:
-                progress(episode_metrics(records[e]))
+        rec.finish((~alive.any(axis=1) & boundary) | final)
 
     add()
     for k in range(n_sub):
         sim.substep(residuals=residuals)
         add(final=k == n_sub - 1, boundary=(k + 1) % sc.substeps == 0)
-        if not running.any():
+        if not rec.running.any():
             break
         if tick is not None and k % 500 == 499:
             tick((k + 1) / n_sub)
-    return [r for r in records if r is not None]
+    return rec.result()
 
 
 def _run_vector_impl(
@@ -396,61 +431,28 @@ def _run_vector_impl(
     for pol, s in zip(policies, seeds):
         _reset_policy(pol, int(s))
     sim = venv.sim
-    agents = tuple(base.possible_agents)
-    wps = np.asarray(base._wps)
-    builders = [RecordBuilder(U, tuple(sim.layers), spec.record_every) for _ in seeds]
-    running = np.ones(E, bool)
-    records: list[EpisodeRecord | None] = [None] * E
-    meta = _meta(spec, "batched", sc)
-    extras = _world_extras(base)
-    state = {"alive": np.array(sim.alive)}
-
-    def add(force: bool = False) -> None:
-        s = _sample(sim, state["alive"])
-        t_env = np.asarray(sim.t)
-        changed = np.any((s["alive"] != state["alive"]).reshape(E, U), axis=1)
-        state["alive"] = np.array(s["alive"])
-        for e in np.flatnonzero(running):
-            sl = slice(e * U, (e + 1) * U)
-            builders[e].add(
-                float(t_env[e]),
-                **{k: v[sl] for k, v in s.items()},
-                force=bool(force or changed[e]),
-            )
-
-    add(force=True)
+    agents = tuple(sc.agents)
+    rec = _ChunkRecorder(spec, base, sim, seeds, progress)
+    rec.add(force=True)
     space = venv.action_space
     A = np.zeros((E * U, int(np.prod(space.shape))), space.dtype)
     n_steps, k = sc.steps_limit, 0
-    with _SubstepTap(sim, add):
-        while running.any():
+    with _SubstepTap(sim, rec.add):
+        while rec.running.any():
             A[:] = 0
             alive = np.asarray(sim.alive)
-            for e in np.flatnonzero(running):
+            for e in np.flatnonzero(rec.running):
                 live = [u for u in range(U) if alive[e * U + u]]
                 acts = policies[e].act({agents[u]: obs[e * U + u] for u in live})
                 for u in live:
                     A[e * U + u] = np.asarray(acts[agents[u]], space.dtype).reshape(-1)
             obs, _, dones, _ = venv.step(A)
             k += 1
-            env_done = dones.reshape(E, U).all(axis=1) & running
-            for e in np.flatnonzero(env_done):  # finished before the auto-reset
-                records[e] = builders[e].build(
-                    agents=agents,
-                    waypoints_n=wps,
-                    scenario=sc.name,
-                    seed=int(seeds[e]),
-                    meta=dict(meta),
-                    **extras,
-                )
-                running[e] = False
-                builders[e] = None  # type: ignore[call-overload]
-                if progress is not None:
-                    progress(episode_metrics(records[e]))
+            rec.finish(dones.reshape(E, U).all(axis=1))  # before the auto-reset
             if tick is not None and k % 50 == 0:
                 tick(min(1.0, k / n_steps))
     venv.close()
-    return [r for r in records if r is not None]
+    return rec.result()
 
 
 def run_episodes(
