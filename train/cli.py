@@ -39,6 +39,41 @@ __all__ = ["add_arguments", "run", "main", "train", "resolve_device"]
 _DEFAULT_CONFIG = Path(__file__).parent / "configs" / "trap_escape_ppo.toml"
 
 
+def final_evaluation(
+    cfg: Any,
+    policy: str,
+    overrides: dict[str, Any],
+    run_dir: Path,
+    progress: bool = False,
+    verbose: bool = False,
+) -> dict[str, Any]:
+    """The harness run on a trained model at the end of training (both backends):
+    ``cfg.eval.final_episodes`` episodes, written to ``run_dir/eval/final``.
+
+    Returns:
+        The summary's success, arrival, collision and time-to-goal entries.
+    """
+    from uav_subsume_env.evaluation import evaluate
+
+    ev = cfg.eval
+    res = evaluate(
+        cfg.env.scenario,
+        policy=policy,
+        episodes=ev.final_episodes,
+        seed=ev.seed,
+        workers=ev.workers,
+        overrides=overrides,
+        progress=progress,
+    )
+    res.write(run_dir / "eval" / "final")
+    if verbose:
+        print(res.table(f"final evaluation of {policy}"), file=sys.stderr)
+    return {
+        k: res.summary[k]
+        for k in ("success", "uav_arrival", "uav_collision", "time_to_goal")
+    }
+
+
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the training options to ``p`` (also used by a ``train`` subcommand)."""
     p.add_argument(
@@ -261,24 +296,9 @@ def train(
     if evcb is not None:
         result["eval_history"] = evcb.history
     if ev.final_episodes:
-        from uav_subsume_env.evaluation import evaluate
-
-        res = evaluate(
-            cfg.env.scenario,
-            policy=f"sb3:{path}",
-            episodes=ev.final_episodes,
-            seed=ev.seed,
-            workers=ev.workers,
-            overrides=eval_ov,
-            progress=progress,
+        result["final_eval"] = final_evaluation(
+            cfg, f"sb3:{path}", eval_ov, run_dir, progress, verbose
         )
-        res.write(run_dir / "eval" / "final")
-        result["final_eval"] = {
-            k: res.summary[k]
-            for k in ("success", "uav_arrival", "uav_collision", "time_to_goal")
-        }
-        if verbose:
-            print(res.table(f"final evaluation of {path}"), file=sys.stderr)
     (run_dir / "result.json").write_text(json.dumps(result, indent=2, default=str))
     venv.close()
     return result

@@ -358,24 +358,11 @@ def train_rllib(
     if history:
         result_d["eval_history"] = history
     if cfg.eval.final_episodes:
-        from uav_subsume_env.evaluation import evaluate
+        from .cli import final_evaluation
 
-        res = evaluate(
-            cfg.env.scenario,
-            policy=f"rllib:{final}",
-            episodes=cfg.eval.final_episodes,
-            seed=cfg.eval.seed,
-            workers=cfg.eval.workers,
-            overrides=_eval_overrides(cfg),
-            progress=False,
+        result_d["final_eval"] = final_evaluation(
+            cfg, f"rllib:{final}", _eval_overrides(cfg), run_dir, verbose=verbose
         )
-        res.write(run_dir / "eval" / "final")
-        result_d["final_eval"] = {
-            k: res.summary[k]
-            for k in ("success", "uav_arrival", "uav_collision", "time_to_goal")
-        }
-        if verbose:
-            print(res.table(f"final evaluation of {final}"), file=sys.stderr)
     (run_dir / "result.json").write_text(json.dumps(result_d, indent=2, default=str))
     return result_d
 
