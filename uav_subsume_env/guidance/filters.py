@@ -15,6 +15,11 @@ so that ``x_f ~ u`` and ``x_f' ~ u'``. Two discretisations of one step of length
 
 The filter is batched over any leading shape; ``init`` marks entries that start fresh on
 this step: they are set to ``x_f = u``, ``x_f' = 0`` (§6.8) instead of stepping.
+
+Compiled kernels (``@njit``, per aircraft, allocate nothing): ``filter_coefficients_k``
+(the step's six coefficients), ``filter_update`` (one scalar filter) and
+``filter_step_k`` (the m filters of one aircraft, in place). The batched API below is a
+thin wrapper over one compiled loop.
 """
 
 from __future__ import annotations
@@ -24,9 +29,18 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["FilterState", "filter_coefficients", "filter_step", "StateVariableFilter"]
+__all__ = [
+    "FilterState",
+    "filter_coefficients",
+    "filter_step",
+    "StateVariableFilter",
+    "filter_coefficients_k",
+    "filter_update",
+    "filter_step_k",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -52,6 +66,78 @@ class FilterState(NamedTuple):
         return cls(np.zeros(shape + (m,)), np.zeros(shape + (m,)), np.ones(shape, bool))
 
 
+# --------------------------------------------------------------------------- kernels
+
+
+@njit(cache=True)
+def filter_coefficients_k(omega_f, dt, zeta, semi_implicit):
+    """``(a, b, c, d, e, f)`` of one step (see :func:`filter_coefficients`); no checks.
+
+    ``x+ = a x + b x' + e u``, ``x'+ = c x + d x' + f u``.
+    """
+    w = omega_f
+    if semi_implicit:
+        c = -dt * w * w
+        d = 1.0 - 2.0 * zeta * w * dt
+        f = dt * w * w
+        # x+ = x + dt x'+
+        return (1.0 + dt * c, dt * d, c, d, dt * f, f)
+    # expm(M) for 2x2 M = A dt: exp(tr/2) [ch(s) I + sh(s)/s (M - tr/2 I)],
+    # s^2 = (zeta^2 - 1) (w dt)^2.
+    wt = w * dt
+    half_tr = -zeta * wt
+    s2 = (zeta * zeta - 1.0) * wt * wt
+    if s2 > 1e-14:
+        s = math.sqrt(s2)
+        ch, shs = math.cosh(s), math.sinh(s) / s
+    elif s2 < -1e-14:
+        s = math.sqrt(-s2)
+        ch, shs = math.cos(s), math.sin(s) / s
+    else:  # critically damped limit
+        ch, shs = 1.0, 1.0
+    ex = math.exp(half_tr)
+    # M - tr/2 I = [[zeta w dt, dt], [-w^2 dt, -zeta w dt]]
+    a = ex * (ch + shs * zeta * wt)
+    b = ex * shs * dt
+    c = -ex * shs * w * w * dt
+    d = ex * (ch - shs * zeta * wt)
+    # ZOH input gain: a constant u has the fixed point (u, 0): Gamma = (I - Phi) e1.
+    return (a, b, c, d, 1.0 - a, -c)
+
+
+@njit(cache=True)
+def filter_update(x, x_dot, u, init, coef):
+    """One step of one scalar filter: the new ``(x_f, x_f_dot)``; ``(u, 0)`` on init."""
+    if init:
+        return u, 0.0
+    a, b, c, d, e, f = coef
+    return a * x + b * x_dot + e * u, c * x + d * x_dot + f * u
+
+
+@njit(cache=True)
+def filter_step_k(x, x_dot, init, u, coef):
+    """One step of the m filters of one aircraft, in place.
+
+    Args:
+        x, x_dot: (m,) state views, overwritten.
+        init: bool, (re)initialise from u (the caller clears its flag).
+        u: (m,) input.
+        coef: :func:`filter_coefficients_k` of the step.
+    """
+    for j in range(x.shape[0]):
+        x[j], x_dot[j] = filter_update(x[j], x_dot[j], u[j], init, coef)
+
+
+@njit(cache=True)
+def _filter_loop(x, x_dot, init, u, coef):
+    for r in range(x.shape[0]):
+        filter_step_k(x[r], x_dot[r], init[r], u[r], coef)
+        init[r] = False
+
+
+# --------------------------------------------------------------------------- API
+
+
 @functools.lru_cache(maxsize=256)
 def filter_coefficients(
     omega_f: float, dt: float, zeta: float = 1.0, method: str = "exact"
@@ -73,34 +159,10 @@ def filter_coefficients(
         raise ValueError(
             f"need omega_f > 0, dt > 0, zeta > 0; got {omega_f}, {dt}, {zeta}"
         )
-    w = float(omega_f)
-    if method == "semi_implicit":
-        c = -dt * w * w
-        d = 1.0 - 2.0 * zeta * w * dt
-        f = dt * w * w
-        # x+ = x + dt x'+
-        return 1.0 + dt * c, dt * d, c, d, dt * f, f
-    # expm(M) for 2x2 M = A dt: exp(tr/2) [ch(s) I + sh(s)/s (M - tr/2 I)],
-    # s^2 = (zeta^2 - 1) (w dt)^2.
-    wt = w * dt
-    half_tr = -zeta * wt
-    s2 = (zeta * zeta - 1.0) * wt * wt
-    if s2 > 1e-14:
-        s = math.sqrt(s2)
-        ch, shs = math.cosh(s), math.sinh(s) / s
-    elif s2 < -1e-14:
-        s = math.sqrt(-s2)
-        ch, shs = math.cos(s), math.sin(s) / s
-    else:  # critically damped limit
-        ch, shs = 1.0, 1.0
-    ex = math.exp(half_tr)
-    # M - tr/2 I = [[zeta w dt, dt], [-w^2 dt, -zeta w dt]]
-    a = ex * (ch + shs * zeta * wt)
-    b = ex * shs * dt
-    c = -ex * shs * w * w * dt
-    d = ex * (ch - shs * zeta * wt)
-    # ZOH input gain: a constant u has the fixed point (u, 0): Gamma = (I - Phi) e1.
-    return a, b, c, d, 1.0 - a, -c
+    coef = filter_coefficients_k(
+        float(omega_f), float(dt), float(zeta), method == "semi_implicit"
+    )
+    return tuple(float(c) for c in coef)
 
 
 def filter_step(
@@ -126,15 +188,16 @@ def filter_step(
     Returns:
         The new state; ``x`` is the filtered value and ``x_dot`` its derivative.
     """
-    u = np.asarray(u, dtype=np.float64)
-    a, b, c, d, e, f = filter_coefficients(omega_f, dt, zeta, method)
-    x, xd = state.x, state.x_dot
-    x_new = a * x + b * xd + e * u
-    xd_new = c * x + d * xd + f * u
-    ini = state.init[..., None]
-    x_new = np.where(ini, u, x_new)
-    xd_new = np.where(ini, 0.0, xd_new)
-    return FilterState(x_new, xd_new, np.zeros_like(state.init))
+    coef = filter_coefficients(omega_f, dt, zeta, method)
+    x0 = np.asarray(state.x, np.float64)
+    shape = x0.shape
+    m = shape[-1]
+    x = np.array(x0, np.float64).reshape(-1, m)
+    xd = np.array(np.broadcast_to(state.x_dot, shape), np.float64).reshape(-1, m)
+    uu = np.array(np.broadcast_to(np.asarray(u, np.float64), shape)).reshape(-1, m)
+    init = np.array(np.broadcast_to(state.init, shape[:-1]), bool).reshape(-1)
+    _filter_loop(x, xd, init, uu, coef)
+    return FilterState(x.reshape(shape), xd.reshape(shape), init.reshape(shape[:-1]))
 
 
 class StateVariableFilter:
