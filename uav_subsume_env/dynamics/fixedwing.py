@@ -1,18 +1,32 @@
-"""Batched six-degree-of-freedom fixed-wing model (PHYSICS.md §1.3, §2, §3).
+"""Six-DOF fixed-wing model, compiled per aircraft (PHYSICS.md §1.3, §2, §3).
 
 Frames: n = NED (flat earth, inertial), b = body (x forward, y right, z down),
 w = wind (x along the air-relative velocity). ``quat_to_matrix(q_nb) == R_b_n``.
 
-State ``x (n, 13) = [p_n (0:3), v_b (3:6), q_nb (6:10), w_nb_b (10:13)]``: NED position
+State ``x (13,) = [p_n (0:3), v_b (3:6), q_nb (6:10), w_nb_b (10:13)]``: NED position
 [m], body-axis ground velocity [m/s], unit quaternion rotating b into n, body rate
-[rad/s]. Controls ``delta (n, 4) = [delta_e, delta_a, delta_r, delta_t]`` (rad x 3,
-throttle in [0, 1]; not saturated here). ``wind_n (n, 3)`` (or ``(3,)``) is the total
-wind in NED [m/s]; an optional ``gust_b (n, 3)`` is an extra wind in body axes.
+[rad/s]. Controls ``delta (4,) = [delta_e, delta_a, delta_r, delta_t]`` (rad x 3,
+throttle in [0, 1]; not saturated here). ``wind_n (3,)`` is the total wind in NED
+[m/s]; ``gust_b (3,)`` an extra wind in body axes (zeros in the env).
 
-Every function works on a batch of n aircraft with no Python loop over them. Single
-aircraft inputs ``(13,)``/``(4,)``/``(3,)`` give single outputs. Internally the hot
-path works component-major on ``(13, n)`` buffers with a small, fixed number of numpy
-calls per derivative evaluation (call overhead dominates at small n).
+Every equation is written once, in a per-aircraft kernel (``*_k``, ``@njit``) that
+takes the airframe as :class:`~uav_subsume_env.dynamics.airframe.AirframeParams`
+(``Airframe.params``), 1-D views of one aircraft, and writes its results into output
+arrays passed in (it allocates nothing):
+
+* :func:`air_velocity_k`, :func:`air_terms_k`, :func:`air_data_k`: air data (§1.3);
+* :func:`lift_drag_k`, :func:`side_moment_coefficients_k`: aerodynamics (§2.2);
+* :func:`propulsion_k`, :func:`thrust_inverse_k`: motor and propeller (§2.3);
+* :func:`forces_moments_k`, :func:`rigid_body_k`, :func:`derivatives_k`,
+  :func:`rk4_step_k`: forces, the rigid body (§2.1), RK4;
+* :func:`q_bw_k`, :func:`control_terms_k`, :func:`moment_allocation_k`: the wind frame
+  and what the autopilot needs of the model (§5.3, §5.5).
+
+The public functions (:func:`air_data`, :func:`forces_moments`, :func:`step`, ...) work
+on a batch of n aircraft, ``(n, 13)``/``(n, 4)``/``(n, 3)`` (or single ``(13,)``/...
+inputs for single outputs): they validate and broadcast, then run one compiled loop
+over the kernels. Each aircraft sees the same operations whatever n is, so a batch
+gives bitwise the same results as single calls.
 
 >>> from uav_subsume_env.dynamics.airframe import AEROSONDE_50
 >>> tr = trim(AEROSONDE_50, 50.0)
@@ -25,17 +39,20 @@ from __future__ import annotations
 
 import functools
 import math
-import threading
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from uav_subsume_env.dynamics.airframe import AEROSONDE_50, Airframe
+from uav_subsume_env.dynamics.airframe import Airframe, AirframeParams
 from uav_subsume_env.rotations import (
     quat_from_euler,
-    quat_multiply,
+    quat_multiply_k,
+    quat_normalize_k,
     quat_rotate_inverse,
+    quat_rotate_inverse_k,
+    quat_rotate_k,
 )
 
 __all__ = [
@@ -43,9 +60,29 @@ __all__ = [
     "V_B",
     "Q_NB",
     "W_NB_B",
+    "TINY_VA",
     "AirData",
     "Trim",
     "TrimError",
+    "ControlTerms",
+    "AircraftControlTerms",
+    "ControlWorkspace",
+    # per-aircraft kernels
+    "air_velocity_k",
+    "air_terms_k",
+    "air_data_k",
+    "lift_drag_k",
+    "side_moment_coefficients_k",
+    "propulsion_k",
+    "forces_moments_k",
+    "rigid_body_k",
+    "derivatives_k",
+    "rk4_step_k",
+    "q_bw_k",
+    "thrust_inverse_k",
+    "control_terms_k",
+    "moment_allocation_k",
+    # batched API
     "air_data",
     "propulsion",
     "forces_moments",
@@ -56,7 +93,6 @@ __all__ = [
     "moment_allocation_terms",
     "thrust_for",
     "thrust_inverse",
-    "ControlTerms",
     "control_workspace",
     "control_terms",
     "trim",
@@ -70,10 +106,10 @@ V_B = np.s_[..., 3:6]
 Q_NB = np.s_[..., 6:10]
 W_NB_B = np.s_[..., 10:13]
 
-_TINY_VA = 1e-6  # m/s, floor on Va where it divides (rate non-dimensionalisation)
-_NLIN = 9  # linear coefficient rows of the kernel (see _consts)
-_SIGN_F = np.array([[1.0], [1.0], [-1.0]])
-_ZERO0, _ONE0, _TWO0 = np.array(0.0), np.array(1.0), np.array(2.0)
+#: m/s, floor on Va where it divides (rate non-dimensionalisation) in the dynamics
+TINY_VA = 1e-6
+_TINY_H = 1e-300  # m/s, floor on sqrt(u_r^2 + w_r^2) in cos/sin(alpha), tan(beta)
+_E3 = np.array([0.0, 0.0, 1.0])  # down, in n
 
 
 class AirData(NamedTuple):
@@ -83,7 +119,7 @@ class AirData(NamedTuple):
         vr_b: (n, 3) air-relative velocity in body axes [m/s].
         Va: (n,) airspeed [m/s].
         alpha: (n,) angle of attack ``atan2(w_r, u_r)`` [rad].
-        beta: (n,) sideslip ``asin(v_r / Va)`` [rad] (computed as an atan2).
+        beta: (n,) sideslip ``asin(v_r / Va)`` [rad] (computed as an atan).
     """
 
     vr_b: FloatArray
@@ -117,552 +153,547 @@ class TrimError(ValueError):
     """Raised by :func:`trim` (``strict=True``) when no feasible trim exists."""
 
 
-# --------------------------------------------------------------------------------------
-# Constants derived once per Airframe.
+class AircraftControlTerms(NamedTuple):
+    """What the autopilot needs of the model for one aircraft (:func:`control_terms_k`).
+
+    ``Va_s = max(Va, Va_min)`` is used for the rate non-dimensionalisation, the
+    dynamic pressure ``qS = 1/2 rho S Va_s^2`` and the divisions.
+
+    Attributes:
+        Va, Va2, Va_s: airspeed [m/s], its square ``|vr_b|^2``, the floored airspeed.
+        alpha, beta: aerodynamic angles [rad].
+        cacb: ``cos(alpha) cos(beta) = u_r / Va_s``.
+        qS: ``1/2 rho S Va_s^2`` [N].
+        tau0_l, tau0_m, tau0_n: body moment at zero surface deflection, propeller
+            torque of the previous throttle included [N m]; ``tau = tau0 + qS K_m
+            [delta_e, delta_a, delta_r]``.
+        F0: ``F_x^w`` (along the air velocity) of aerodynamics plus gravity, without
+            thrust, at zero surface deflection [N] (PHYSICS §1.3, §5.5).
+        dF_e, dF_a, dF_r: its derivative by ``delta_e, delta_a, delta_r`` [N/rad]
+            (exact: drag and side force are affine in the deflections, lift does no
+            work along x_w).
+        T0: ``T_p(Va, 0)`` [N].
+    """
+
+    Va: float
+    Va2: float
+    Va_s: float
+    alpha: float
+    beta: float
+    cacb: float
+    qS: float
+    tau0_l: float
+    tau0_m: float
+    tau0_n: float
+    F0: float
+    dF_e: float
+    dF_a: float
+    dF_r: float
+    T0: float
 
 
-class _Consts:
-    __slots__ = (
-        "af m inv_m mg kq CL0 CLa M_stall s_a s_b CDp k_ind post_stall "
-        "s_a0 s_b0 K0 KF Kd gam KFL3 KdL3 K0L KP3 KTQ3 p_K0 p_K1 inv_alloc "
-        "p_a p_b0 p_b1 p_c2 p_ci0 p_cV p_d2 p_d1 p_e1 p_e0 kJ kT CT A0 A1 A2"
-    ).split()
+# ======================================================================================
+# Per-aircraft kernels
 
 
-_CONSTS: dict[int, _Consts] = {}
-
-# R_b_n entries (row-major) as 1*C + sum of two signed products of quaternion
-# components: R = I + 2 eta S(eps) + 2 S(eps)^2 in the "1 - 2(y^2 + z^2)" form.
-# Each entry: (C, (i, j, s), (k, l, t)) meaning C + s*q_i*q_j + t*q_k*q_l.
-_R_TERMS = (
-    (1.0, (2, 2, -2.0), (3, 3, -2.0)),
-    (0.0, (1, 2, 2.0), (0, 3, -2.0)),
-    (0.0, (1, 3, 2.0), (0, 2, 2.0)),
-    (0.0, (1, 2, 2.0), (0, 3, 2.0)),
-    (1.0, (1, 1, -2.0), (3, 3, -2.0)),
-    (0.0, (2, 3, 2.0), (0, 1, -2.0)),
-    (0.0, (1, 3, 2.0), (0, 2, -2.0)),
-    (0.0, (2, 3, 2.0), (0, 1, 2.0)),
-    (1.0, (1, 1, -2.0), (2, 2, -2.0)),
-)
-# Rows 0-8: R_b_n row-major; rows 9-17: its transpose row-major (entry (a, b) = R_ba).
-_R18 = list(range(9)) + [3 * (e % 3) + e // 3 for e in range(9)]
-_RIDX = (
-    [4 * _R_TERMS[t][1][0] + _R_TERMS[t][1][1] for t in _R18],
-    [4 * _R_TERMS[t][2][0] + _R_TERMS[t][2][1] for t in _R18],
-)  # flat indices into the (4, 4) outer product q_i q_j
-_RSGN = np.array([_R_TERMS[t][k][2] for k in (1, 2) for t in _R18])[:, None]
-_RC18 = np.array([_R_TERMS[t][0] for t in _R18])[:, None]
+@njit(cache=True, inline="always")
+def air_velocity_k(x, wind_n, vr_b):
+    """Air-relative velocity ``vr_b = v_b - R_n_b wind_n`` (PHYSICS §1.3) into vr_b."""
+    quat_rotate_inverse_k(x[6:10], wind_n, vr_b)  # wind in b
+    vr_b[0] = x[3] - vr_b[0]
+    vr_b[1] = x[4] - vr_b[1]
+    vr_b[2] = x[5] - vr_b[2]
 
 
-def _consts(af: Airframe) -> _Consts:
-    """Precomputed constants of ``af`` (cached by identity; Airframe is frozen)."""
-    entry = _CONSTS.get(id(af))
-    if entry is not None and entry.af is af:
-        return entry
-    c = _Consts()
-    c.af = af
-    m, b, ch = af.mass, af.b, af.c
-    c.m, c.inv_m, c.mg = m, 1.0 / m, m * af.gravity
-    c.kq = 0.5 * af.rho * af.S_wing
-    c.CL0, c.CLa, c.M_stall = af.C_L_0, af.C_L_alpha, af.M
-    c.CDp, c.k_ind = af.C_D_p, 1.0 / (math.pi * af.e_oswald * af.AR)
-    c.post_stall = af.post_stall_drag
-    # Linear coefficient rows [C_L extra, C_Y, C_D extra, b C_l, c C_m, b C_n]
-    # (row 1 times qbar S is already the body side force).
-    # Features F = [alpha, beta, p/(2Va), q/(2Va), r/(2Va)].
-    c.K0 = np.array([0.0, af.C_Y_0, 0.0, b * af.C_ell_0, ch * af.C_m_0, b * af.C_n_0])
-    KF = np.array(
-        [
-            [0.0, 0.0, 0.0, ch * af.C_L_q, 0.0],
-            [0.0, af.C_Y_beta, b * af.C_Y_p, 0.0, b * af.C_Y_r],
-            [0.0, 0.0, 0.0, ch * af.C_D_q, 0.0],
-            [0.0, b * af.C_ell_beta, b * b * af.C_ell_p, 0.0, b * b * af.C_ell_r],
-            [ch * af.C_m_alpha, 0.0, 0.0, ch * ch * af.C_m_q, 0.0],
-            [0.0, b * af.C_n_beta, b * b * af.C_n_p, 0.0, b * b * af.C_n_r],
-        ]
+@njit(cache=True, inline="always")
+def air_terms_k(vr_b, Va_floor):
+    """Air data of the air-relative velocity vr_b (PHYSICS §1.3).
+
+    Returns:
+        ``(Va2, Va, Va_f, sh, sh_f, alpha, beta)``: ``Va2 = |vr_b|^2``, ``Va``, the
+        floored ``Va_f = max(Va, Va_floor)``, ``sh = sqrt(u_r^2 + w_r^2)`` and
+        ``sh_f = max(sh, 1e-300)`` (so ``cos(alpha) = u_r / sh_f``, ``sin(alpha) =
+        w_r / sh_f``), ``alpha = atan2(w_r, u_r)``, ``beta = atan(v_r / sh_f)``
+        (``= asin(v_r / Va)``).
+    """
+    u_r, v_r, w_r = vr_b[0], vr_b[1], vr_b[2]
+    h2 = u_r * u_r + w_r * w_r
+    Va2 = h2 + v_r * v_r
+    sh = math.sqrt(h2)
+    Va = math.sqrt(Va2)
+    sh_f = max(sh, _TINY_H)
+    Va_f = max(Va, Va_floor)
+    alpha = math.atan2(w_r, u_r)
+    beta = math.atan(v_r / sh_f)
+    return Va2, Va, Va_f, sh, sh_f, alpha, beta
+
+
+@njit(cache=True)
+def air_data_k(x, wind_n, gust_b, vr_b):
+    """``vr_b = v_b - R_n_b wind_n - gust_b`` into vr_b; returns (Va, alpha, beta)."""
+    air_velocity_k(x, wind_n, vr_b)
+    vr_b[0] -= gust_b[0]
+    vr_b[1] -= gust_b[1]
+    vr_b[2] -= gust_b[2]
+    _, Va, _, _, _, alpha, beta = air_terms_k(vr_b, TINY_VA)
+    return Va, alpha, beta
+
+
+@njit(cache=True, inline="always")
+def lift_drag_k(af, alpha, sin_a, cos_a, q_c_2Va, delta_e):
+    """Stall-blended lift and drag coefficients ``(C_L, C_D)`` (PHYSICS §2.2).
+
+    ``C_L = (1 - sigma) (C_L_0 + C_L_alpha alpha) + sigma 2 sign(alpha) sin^2(alpha)
+    cos(alpha) + C_L_q c q / (2 Va) + C_L_delta_e delta_e``, with ``1 - sigma =
+    1 / (stall_a + stall_b cosh(M alpha))``; ``C_D = C_D_p + k_ind (C_L_0 +
+    C_L_alpha alpha)^2 + C_D_q c q / (2 Va) + C_D_delta_e delta_e``, the induced part
+    blended towards the flat plate ``2 |sin(alpha)|^3`` if ``post_stall_drag``.
+
+    Args:
+        af: AirframeParams.
+        alpha: angle of attack [rad]; sin_a, cos_a: its sine and cosine.
+        q_c_2Va: non-dimensional pitch rate ``c q / (2 Va)``.
+        delta_e: elevator [rad].
+    """
+    C_L_lin = af.C_L_alpha * alpha + af.C_L_0
+    one_minus_sigma_inv = af.stall_b * math.cosh(af.M * alpha) + af.stall_a
+    flat = abs(sin_a) * (sin_a * cos_a)
+    flat = flat + flat  # 2 sign(alpha) sin^2(alpha) cos(alpha)
+    C_L = (
+        (C_L_lin - flat) / one_minus_sigma_inv
+        + flat
+        + (af.C_L_q * q_c_2Va + af.C_L_delta_e * delta_e)
     )
-    c.KF = KF[:, :, None]
-    # Control rows, columns [delta_e, delta_a, delta_r].
-    c.Kd = np.array(
-        [
-            [af.C_L_delta_e, 0.0, 0.0],
-            [0.0, af.C_Y_delta_a, af.C_Y_delta_r],
-            [af.C_D_delta_e, 0.0, 0.0],
-            [0.0, b * af.C_ell_delta_a, b * af.C_ell_delta_r],
-            [ch * af.C_m_delta_e, 0.0, 0.0],
-            [0.0, b * af.C_n_delta_a, b * af.C_n_delta_r],
-        ]
+    C_D_ind = af.k_ind * C_L_lin * C_L_lin
+    if af.post_stall_drag:
+        plate = abs(sin_a) * (sin_a * sin_a)
+        plate = plate + plate  # 2 |sin(alpha)|^3
+        C_D_ind = (C_D_ind - plate) / one_minus_sigma_inv + plate
+    C_D = C_D_ind + (af.C_D_q * q_c_2Va + af.C_D_delta_e * delta_e + af.C_D_p)
+    return C_L, C_D
+
+
+@njit(cache=True, inline="always")
+def side_moment_coefficients_k(
+    af, alpha, beta, p_b_2Va, q_c_2Va, r_b_2Va, delta_e, delta_a, delta_r
+):
+    """Side force and moment coefficients ``(C_Y, C_ell, C_m, C_n)`` (PHYSICS §2.2).
+
+    Linear in ``beta``, the non-dimensional rates ``b p / (2 Va)``, ``c q / (2 Va)``,
+    ``b r / (2 Va)`` and the surfaces; ``C_m`` in alpha too.
+    """
+    C_Y = (
+        af.C_Y_0
+        + af.C_Y_beta * beta
+        + af.C_Y_p * p_b_2Va
+        + af.C_Y_r * r_b_2Va
+        + af.C_Y_delta_a * delta_a
+        + af.C_Y_delta_r * delta_r
     )
-    # Rigid body: Beard & McLain Gamma form of J w_dot = -w x J w + tau.
-    Jx, Jy, Jz, Jxz = af.Jx, af.Jy, af.Jz, af.Jxz
-    G = Jx * Jz - Jxz**2
-    g1 = Jxz * (Jx - Jy + Jz) / G
-    g2 = (Jz * (Jz - Jy) + Jxz**2) / G
-    g5 = (Jz - Jx) / Jy
-    g6 = Jxz / Jy
-    g7 = ((Jx - Jy) * Jx + Jxz**2) / G
-    c.gam = (g1, g2, g5, g6, g7, G)
-    # Propulsion (McLain): a W^2 + b W + c = 0, b = b1 Va + b0, c = c2 Va^2 + cdt.
-    rho, D = af.rho, af.D_prop
-    KQ = af.K_Q
-    a = rho * D**5 * af.C_Q0 / (4.0 * math.pi**2)
-    b0 = KQ * af.K_V / af.R_motor
-    b1 = rho * D**4 * af.C_Q1 / (2.0 * math.pi)
-    c2 = rho * D**3 * af.C_Q2
-    c.p_a, c.p_b0, c.p_b1, c.p_c2 = a, b0, b1, c2
-    c.p_ci0 = KQ * af.i0
-    c.p_cV = -KQ * af.V_max / af.R_motor  # times delta_t
-    s2a = 1.0 / (4.0 * a * a)  # (1/(2a))^2
-    c.p_d2 = (b1 * b1 - 4.0 * a * c2) * s2a
-    c.p_d1 = 2.0 * b1 * b0 * s2a
-    c.p_e1, c.p_e0 = b1 / (2.0 * a), b0 / (2.0 * a)
-    kJ = 2.0 * math.pi / D
-    c.kJ = kJ
-    kT = rho * D**4 / (4.0 * math.pi**2)
-    kQ = rho * D**5 / (4.0 * math.pi**2)
-    c.kT = kT
-    c.CT = (af.C_T2, af.C_T1, af.C_T0)
-    c.A0 = np.array([[kT * af.C_T0], [kQ * af.C_Q0]])
-    c.A1 = np.array([[kT * af.C_T1 * kJ], [kQ * af.C_Q1 * kJ]])
-    c.A2 = np.array([[kT * af.C_T2 * kJ**2], [kQ * af.C_Q2 * kJ**2]])
-    # Stall blend: 1 - sigma = 1 / (s_a + s_b cosh(M alpha)) (PHYSICS §2.2 rewritten
-    # with k = exp(M alpha0): e1 e2 = k^2, (1 + e1)(1 + e2) = 1 + k^2 + 2 k cosh).
-    k = math.exp(af.M * af.alpha0)
-    c.s_a, c.s_b = (1.0 + k * k) / (k * k), 2.0 / k
-    c.s_a0, c.s_b0 = np.array(c.s_a), np.array(c.s_b)  # 0-d: cheaper ufunc operands
-    # Kernel tables (see _Work). LIN rows: 0 C_L extra, 1 C_Y, 2 C_D extra (C_D_p in
-    # the constant), 3 b C_l, 4 c C_m, 5 b C_n, 6 C_L0 + C_La alpha, 7 M alpha,
-    # 8 sqrt(k_ind) (C_L0 + C_La alpha); features [alpha, beta, p/Va, q/Va, r/Va]
-    # (the 1/2 of p b/(2 Va) is in the table).
-    sk = math.sqrt(c.k_ind)
-    KFL = np.zeros((_NLIN, 5))
-    KFL[:6] = KF
-    KFL[:6, 2:5] *= 0.5
-    KFL[6, 0], KFL[7, 0], KFL[8, 0] = af.C_L_alpha, af.M, sk * af.C_L_alpha
-    c.KFL3 = KFL[:, :, None]
-    KdL = np.zeros((_NLIN, 3))
-    KdL[:6] = c.Kd
-    c.KdL3 = KdL[:, :, None]
-    c.K0L = np.zeros(_NLIN)
-    c.K0L[:6] = c.K0
-    c.K0L[2] = af.C_D_p
-    c.K0L[6], c.K0L[8] = af.C_L_0, sk * af.C_L_0
-    # motor term K(delta_t) = p_K0 - p_K1 delta_t; rows [disc, -(e1 Va + e0)] from
-    # features [Va^2, Va]; [T_p, Q_p] from features [Va^2, Va Omega, Omega^2].
-    s2a = 0.25 / (a * a)
-    c.p_K0 = (b0 * b0 - 4.0 * a * c.p_ci0) * s2a
-    c.p_K1 = 4.0 * a * c.p_cV * s2a
-    c.KP3 = np.array([[c.p_d2, c.p_d1], [0.0, -c.p_e1]])[:, :, None]
-    c.KTQ3 = np.concatenate((c.A2, c.A1, c.A0), axis=1)[:, :, None]
-    # Surface allocation: [b C_l, c C_m, b C_n] per radian of [de, da, dr] is
-    # Kd[3:6]; delta qS = inv_alloc @ (tau - tau0), using its block structure.
-    Km = c.Kd[3:6]
-    det = Km[0, 1] * Km[2, 2] - Km[0, 2] * Km[2, 1]
-    inv = np.zeros((3, 3))
-    inv[0, 1] = 1.0 / Km[1, 0]
-    inv[1, 0], inv[1, 2] = Km[2, 2] / det, -Km[0, 2] / det
-    inv[2, 0], inv[2, 2] = -Km[2, 1] / det, Km[0, 1] / det
-    c.inv_alloc = inv
-    _CONSTS[id(af)] = c
-    return c
+    C_ell = (
+        af.C_ell_0
+        + af.C_ell_beta * beta
+        + af.C_ell_p * p_b_2Va
+        + af.C_ell_r * r_b_2Va
+        + af.C_ell_delta_a * delta_a
+        + af.C_ell_delta_r * delta_r
+    )
+    C_m = (
+        af.C_m_0 + af.C_m_alpha * alpha + af.C_m_q * q_c_2Va + af.C_m_delta_e * delta_e
+    )
+    C_n = (
+        af.C_n_0
+        + af.C_n_beta * beta
+        + af.C_n_p * p_b_2Va
+        + af.C_n_r * r_b_2Va
+        + af.C_n_delta_a * delta_a
+        + af.C_n_delta_r * delta_r
+    )
+    return C_Y, C_ell, C_m, C_n
 
 
-# --------------------------------------------------------------------------------------
-# Component-major kernel on a per-(airframe, n) workspace.
-#
-# All intermediate rows live in one (R, n) float64 buffer ``WS`` (one row per quantity,
-# aircraft along the columns), so that any set of equally spaced rows is a strided view
-# and one ufunc call handles several quantities, and the few small gathers
-# (``np.take``) can pick source rows from anywhere in it. Nothing is allocated on the
-# hot path except the returned arrays. Reductions run over short leading axes (<= 6
-# terms, summed in order), transcendental functions only on contiguous rows, so every
-# aircraft column sees the same operations whatever n is (bitwise batch == singles).
+@njit(cache=True, inline="always")
+def propulsion_k(af, Va, Va2, delta_t):
+    """McLain motor and propeller (PHYSICS §2.3): ``(T_p, Q_p)`` [N, N m].
+
+    The propeller speed is the larger root of the motor balance, ``W = sqrt(max(disc,
+    0)) + W_Va Va + W_0`` (see ``AirframeParams``); thrust and torque are the
+    polynomials ``T_Va2 Va^2 + T_VaW Va W + T_W2 W^2`` (the same with Q), which need no
+    division by W. A stopped propeller (W < 1 rad/s) gives nothing. Thrust is
+    negative when windmilling; the torque enters the roll moment as ``-Q_p``.
+
+    Args:
+        af: AirframeParams.
+        Va: airspeed [m/s]; Va2: its square (as the caller has it).
+        delta_t: throttle.
+    """
+    disc = (af.disc_Va2 * Va2 + af.disc_Va * Va) + (af.disc_dt * delta_t + af.disc_0)
+    W = math.sqrt(max(disc, 0.0)) + (af.W_Va * Va + af.W_0)
+    if not W >= 1.0:
+        return 0.0, 0.0
+    VaW, W2 = Va * W, W * W
+    T_p = af.T_Va2 * Va2 + af.T_VaW * VaW + af.T_W2 * W2
+    Q_p = af.Q_Va2 * Va2 + af.Q_VaW * VaW + af.Q_W2 * W2
+    return T_p, Q_p
 
 
-class _Rows:
-    """Row allocator for the workspace layout."""
+@njit(cache=True, inline="always")
+def forces_moments_k(af, x, delta, vr_b, f_b, tau_b):
+    """Total body force (gravity, aerodynamics, thrust) and moment about the CG.
 
-    def __init__(self) -> None:
-        self.n = 0
+    Args:
+        af: AirframeParams.
+        x: (13,) state; delta: (4,) controls.
+        vr_b: (3,) air-relative velocity (from :func:`air_velocity_k`).
+        f_b, tau_b: (3,) outputs [N], [N m], body axes.
 
-    def __call__(self, k: int) -> int:
-        r = self.n
-        self.n += k
-        return r
+    Returns:
+        ``(Va, alpha, beta)`` used.
+    """
+    Va2, Va, Va_f, sh, sh_f, alpha, beta = air_terms_k(vr_b, TINY_VA)
+    cos_a, sin_a = vr_b[0] / sh_f, vr_b[2] / sh_f
+    delta_e, delta_a, delta_r = delta[0], delta[1], delta[2]
+    b_2Va, c_2Va = af.b / (2.0 * Va_f), af.c / (2.0 * Va_f)
+    p_b_2Va, q_c_2Va, r_b_2Va = b_2Va * x[10], c_2Va * x[11], b_2Va * x[12]
+    C_L, C_D = lift_drag_k(af, alpha, sin_a, cos_a, q_c_2Va, delta_e)
+    C_Y, C_ell, C_m, C_n = side_moment_coefficients_k(
+        af, alpha, beta, p_b_2Va, q_c_2Va, r_b_2Va, delta_e, delta_a, delta_r
+    )
+    T_p, Q_p = propulsion_k(af, Va, Va2, delta[3])
+    qbar_S = af.rho_S_2 * Va2
+    quat_rotate_inverse_k(x[6:10], _E3, f_b)  # gravity direction R_n_b e3
+    # body axes: C_X = C_L sin(alpha) - C_D cos(alpha), C_Z = -C_L cos - C_D sin
+    f_b[0] = qbar_S * (C_L * sin_a - C_D * cos_a) + T_p + af.mg * f_b[0]
+    f_b[1] = qbar_S * C_Y + af.mg * f_b[1]
+    f_b[2] = af.mg * f_b[2] - qbar_S * (C_L * cos_a + C_D * sin_a)
+    tau_b[0] = qbar_S * af.b * C_ell - Q_p
+    tau_b[1] = qbar_S * af.c * C_m
+    tau_b[2] = qbar_S * af.b * C_n
+    return Va, alpha, beta
 
 
-def _strided(a: FloatArray, shape, strides) -> FloatArray:
-    return np.lib.stride_tricks.as_strided(a, shape, strides, writeable=True)
+@njit(cache=True, inline="always")
+def rigid_body_k(af, x, f_b, tau_b, x_dot):
+    """Rigid-body state derivative for body force and moment (PHYSICS §2.1).
+
+    ``p_n_dot = R_b_n v_b``, ``v_b_dot = -w x v_b + f_b / m``, ``q_nb_dot = 1/2 q_nb
+    (x) [0, w]``, ``J w_dot = -w x J w + tau_b`` in Beard & McLain's Gamma form.
+    f_b and tau_b may be views of x_dot (they are read first).
+    """
+    f_x, f_y, f_z = f_b[0], f_b[1], f_b[2]
+    l, m, n = tau_b[0], tau_b[1], tau_b[2]
+    u, v, w = x[3], x[4], x[5]
+    p, q, r = x[10], x[11], x[12]
+    quat_rotate_k(x[6:10], x[3:6], x_dot[0:3])
+    x_dot[3] = v * r - w * q + f_x / af.mass
+    x_dot[4] = w * p - u * r + f_y / af.mass
+    x_dot[5] = u * q - v * p + f_z / af.mass
+    q_dot = x_dot[6:10]
+    q_dot[0], q_dot[1], q_dot[2], q_dot[3] = 0.0, p, q, r
+    quat_multiply_k(x[6:10], q_dot, q_dot)
+    for j in range(4):
+        q_dot[j] *= 0.5
+    x_dot[10] = (
+        af.Gamma_1 * p * q - af.Gamma_2 * q * r + af.J_inv_xx * l + af.J_inv_xz * n
+    )
+    x_dot[11] = af.Gamma_5 * p * r - af.Gamma_6 * (p * p - r * r) + af.J_inv_yy * m
+    x_dot[12] = (
+        af.Gamma_7 * p * q - af.Gamma_1 * q * r + af.J_inv_xz * l + af.J_inv_zz * n
+    )
 
 
-class _Work:
-    """Preallocated buffers, views and gather tables for n aircraft of one airframe."""
+@njit(cache=True, inline="always")
+def derivatives_k(af, x, delta, wind_n, gust_b, x_dot):
+    """State derivative ``x_dot (13,)`` with controls and wind (PHYSICS §2)."""
+    vr_b, f_b, tau_b = x_dot[0:3], x_dot[3:6], x_dot[10:13]  # scratch until the end
+    air_velocity_k(x, wind_n, vr_b)
+    vr_b[0] -= gust_b[0]
+    vr_b[1] -= gust_b[1]
+    vr_b[2] -= gust_b[2]
+    forces_moments_k(af, x, delta, vr_b, f_b, tau_b)
+    rigid_body_k(af, x, f_b, tau_b, x_dot)
 
-    def __init__(
-        self, c: _Consts, n: int, floor_va: float = _TINY_VA, user: int = 16
-    ) -> None:
-        self.c, self.n = c, n
-        r = _Rows()
-        self.r_x = (r(13), r(13))  # X0 (start of step) and XS (RK stage state)
-        self.r_k = tuple(r(16) for _ in range(4))  # 13 derivative rows + wind_b (3)
-        self.r_wind, self.r_gust, self.r_one, self.r_zero = r(3), r(3), r(1), r(1)
-        self.r_p16, self.r_r18 = r(16), r(18)
-        self.r_vr, self.r_vv = r(3), r(3)
-        # B: 0 h2, 1 Va2, 2 sh = sqrt(h2), 3 Va, 4 Omega, 5 Va*Omega, 6 max(sh, tiny),
-        # 7 max(Va, floor), 8 scale (Va2 or floored Va2), 9 Omega^2
-        self.r_b = r(10)
-        self.r_div, self.r_f, self.r_lin = r(3), r(5), r(_NLIN)
-        self.r_ch, self.r_t1, self.r_t2, self.r_flat = r(1), r(1), r(1), r(1)
-        self.r_clcd, self.r_m1, self.r_m2 = r(2), r(2), r(2)
-        self.r_aer, self.r_pd, self.r_tq, self.r_s30 = r(6), r(2), r(2), r(30)
-        self.r_user = r(user)  # rows for callers (control_terms, the autopilot)
-        WS = self.WS = np.zeros((r.n, n))
-        WS[self.r_one] = 1.0
-        rs = WS.strides[0]
-        self.rs = rs
 
-        def v(r0: int, k: int = 1, step: int = 1) -> FloatArray:
-            return WS[r0 : r0 + k * step : step] if k > 1 else WS[r0]
+@njit(cache=True)
+def rk4_step_k(af, x, delta, wind_n, gust_b, dt, work, x_out):
+    """One classical RK4 step of dt [s], controls and wind held; |q_nb| = 1 after.
 
-        self.v = v
-        self.X = tuple(v(x, 13) for x in self.r_x)
-        self.Q41 = tuple(v(x + 6, 4)[:, None] for x in self.r_x)
-        self.Q14 = tuple(v(x + 6, 4)[None] for x in self.r_x)
-        self.V = tuple(v(x + 3, 3) for x in self.r_x)
-        self.W = tuple(v(x + 10, 3) for x in self.r_x)
-        # [v_b; wind_n] as (2, 1, 3, n) for the [R v_b; R^T wind_n] products
-        self.VW = tuple(
-            _strided(WS[x + 3], (2, 1, 3, n), ((self.r_wind - x - 3) * rs, 0, rs, 8))
-            for x in self.r_x
+    Args:
+        af: AirframeParams.
+        x: (13,) state; delta: (4,) controls; wind_n: (3,) total NED wind;
+        gust_b: (3,) body-axis gust (zeros if none).
+        dt: step [s].
+        work: (4, 13) scratch.
+        x_out: (13,) next state; may be x itself.
+    """
+    x_s, k, k1, acc = work[0], work[1], work[2], work[3]
+    h, dt6 = 0.5 * dt, dt / 6.0
+    for j in range(13):
+        x_s[j] = x[j]
+    for stage in range(4):  # one derivative call site: compiled once
+        derivatives_k(af, x_s, delta, wind_n, gust_b, k)
+        if stage == 0:  # k1
+            for j in range(13):
+                k1[j] = k[j]
+                x_s[j] = k[j] * h + x[j]
+        elif stage == 1:  # k2
+            for j in range(13):
+                acc[j] = k[j]
+                x_s[j] = k[j] * h + x[j]
+        elif stage == 2:  # k3
+            for j in range(13):
+                x_s[j] = k[j] * dt + x[j]
+                acc[j] += k[j]
+        else:  # k4: x + dt/6 (k1 + 2 (k2 + k3) + k4)
+            for j in range(13):
+                x_out[j] = (acc[j] * 2.0 + k1[j] + k[j]) * dt6 + x[j]
+    quat_normalize_k(x_out[6:10], x_out[6:10])
+
+
+@njit(cache=True, inline="always")
+def q_bw_k(alpha, beta, out):
+    """q_bw (rotates w into b, §1.3): ``[cos(a/2), 0, -sin(a/2), 0] (x) [cos(b/2), 0, 0,
+    sin(b/2)] = [ca cb, -sa sb, -sa cb, ca sb]`` into out (4,)."""
+    ca, sa = math.cos(0.5 * alpha), math.sin(0.5 * alpha)
+    cb, sb = math.cos(0.5 * beta), math.sin(0.5 * beta)
+    out[0] = ca * cb
+    out[1] = -(sa * sb)
+    out[2] = -(sa * cb)
+    out[3] = ca * sb
+
+
+@njit(cache=True, inline="always")
+def thrust_inverse_k(af, Va, Va2, T, T0):
+    """Throttle in [0, 1] giving thrust T at airspeed Va (inverts :func:`propulsion_k`).
+
+    Thrust is quadratic in the propeller speed W at fixed Va, ``T_W2 W^2 + T_VaW Va W +
+    T_Va2 Va^2 = T``; its larger root (thrust rising with throttle) into the motor
+    balance, which is linear in delta_t. ``delta_t = 0`` where ``T <= T0 = T_p(Va,
+    0)`` (PHYSICS §2.3, §5.5), 1 where even full throttle is short.
+    """
+    A = af.T_W2
+    k1 = af.T_VaW
+    disc = Va2 * (k1 * k1 - 4.0 * A * af.T_Va2) + (4.0 * A) * T
+    if not (disc >= 0.0 and T > T0):  # (NaN included)
+        return 0.0
+    W = math.sqrt(disc) * (0.5 / A) - (0.5 * k1 / A) * Va
+    # motor: a W^2 + (b1 Va + b0) W + c2 Va^2 + ci0 + cV delta_t = 0
+    delta_t = (
+        ((W * af.prop_a + af.prop_b1 * Va + af.prop_b0) * W + af.prop_c2 * Va2)
+        + af.prop_ci0
+    ) * (-1.0 / af.prop_cV)
+    return min(max(delta_t, 0.0), 1.0)
+
+
+@njit(cache=True)
+def control_terms_k(af, x, wind_n, delta_t_prev, Va_min, vr_b):
+    """Air data, moment and airspeed model terms of one aircraft (§5.3, §5.5).
+
+    The equations of :func:`forces_moments_k` (same air data, coefficients,
+    stall-blended drag and propulsion) at zero surface deflection, with the rates
+    non-dimensionalised by ``Va_s = max(Va, Va_min)``.
+
+    Args:
+        af: AirframeParams.
+        x: (13,) state; wind_n: (3,) total NED wind.
+        delta_t_prev: throttle for the propeller torque in tau0.
+        Va_min: floor on Va in divisions [m/s].
+        vr_b: (3,) output, the air-relative velocity.
+
+    Returns:
+        :class:`AircraftControlTerms`.
+    """
+    quat_rotate_k(x[6:10], x[3:6], vr_b)  # v_n, only its down component is kept
+    vr_n_z = vr_b[2] - wind_n[2]
+    air_velocity_k(x, wind_n, vr_b)
+    Va2, Va, Va_s, sh, sh_f, alpha, beta = air_terms_k(vr_b, Va_min)
+    cos_a, sin_a = vr_b[0] / sh_f, vr_b[2] / sh_f
+    b_2Va, c_2Va = af.b / (2.0 * Va_s), af.c / (2.0 * Va_s)
+    p_b_2Va, q_c_2Va, r_b_2Va = b_2Va * x[10], c_2Va * x[11], b_2Va * x[12]
+    _, C_D = lift_drag_k(af, alpha, sin_a, cos_a, q_c_2Va, 0.0)
+    C_Y, C_ell, C_m, C_n = side_moment_coefficients_k(
+        af, alpha, beta, p_b_2Va, q_c_2Va, r_b_2Va, 0.0, 0.0, 0.0
+    )
+    qS_Va = Va_s * af.rho_S_2
+    qS = qS_Va * Va_s
+    _, Q_p = propulsion_k(af, Va, Va2, delta_t_prev)
+    T0, _ = propulsion_k(af, Va, Va2, 0.0)
+    # F_x^w = (vr_b . f_b) / Va_s: qS (C_Y v_r - C_D sh) for the aerodynamic force
+    # (lift does no work along x_w), m g (R_b_n vr_b)_z for gravity
+    F0 = (C_Y * vr_b[1] - C_D * sh) * qS_Va + vr_n_z * af.mg / Va_s
+    return AircraftControlTerms(
+        Va,
+        Va2,
+        Va_s,
+        alpha,
+        beta,
+        vr_b[0] / Va_s,
+        qS,
+        qS * af.b * C_ell - Q_p,
+        qS * af.c * C_m,
+        qS * af.b * C_n,
+        F0,
+        -af.C_D_delta_e * (qS_Va * sh),
+        af.C_Y_delta_a * (qS_Va * vr_b[1]),
+        af.C_Y_delta_r * (qS_Va * vr_b[1]),
+        T0,
+    )
+
+
+@njit(cache=True)
+def moment_allocation_k(af, Va, alpha, beta, w_nb_b, Q_p, tau0, B):
+    """Affine moment model ``tau_b = tau0 + B [delta_a, delta_e, delta_r]`` (§5.3).
+
+    The moment equations of :func:`forces_moments_k`: tau0 (3,) at zero deflection
+    (propeller torque ``Q_p`` included), B (3, 3) per radian [N m/rad], ``qS = 1/2 rho S
+    Va^2``, rates non-dimensionalised by ``max(Va, TINY_VA)``.
+    """
+    Va_f = max(Va, TINY_VA)
+    b_2Va, c_2Va = af.b / (2.0 * Va_f), af.c / (2.0 * Va_f)
+    _, C_ell, C_m, C_n = side_moment_coefficients_k(
+        af,
+        alpha,
+        beta,
+        b_2Va * w_nb_b[0],
+        c_2Va * w_nb_b[1],
+        b_2Va * w_nb_b[2],
+        0.0,
+        0.0,
+        0.0,
+    )
+    qS = af.rho_S_2 * (Va * Va)
+    tau0[0] = qS * af.b * C_ell - Q_p
+    tau0[1] = qS * af.c * C_m
+    tau0[2] = qS * af.b * C_n
+    B[0, 0] = qS * af.b * af.C_ell_delta_a
+    B[0, 1] = 0.0
+    B[0, 2] = qS * af.b * af.C_ell_delta_r
+    B[1, 0] = 0.0
+    B[1, 1] = qS * af.c * af.C_m_delta_e
+    B[1, 2] = 0.0
+    B[2, 0] = qS * af.b * af.C_n_delta_a
+    B[2, 1] = 0.0
+    B[2, 2] = qS * af.b * af.C_n_delta_r
+
+
+# ======================================================================================
+# Compiled loops over aircraft (the batched API below is a thin wrapper around them)
+
+
+@njit(cache=True)
+def _air_data_loop(x, wind_n, gust_b, vr_b, air):
+    for i in range(x.shape[0]):
+        air[i, 0], air[i, 1], air[i, 2] = air_data_k(
+            x[i], wind_n[i], gust_b[i], vr_b[i]
         )
-        self.ZX = tuple(v(x + 3, 10)[:, None] for x in self.r_x)
-        self.WX = tuple(v(x + 10, 3)[None] for x in self.r_x)
-        self.K = tuple(v(k, 13) for k in self.r_k)
-        self.KD = tuple(v(k + 3, 10) for k in self.r_k)
-        self.WB = tuple(v(k + 13, 3) for k in self.r_k)
-        self.OUT = tuple(_strided(WS[k], (2, 3, n), (13 * rs, rs, 8)) for k in self.r_k)
-        self.wind, self.gust = v(self.r_wind, 3), v(self.r_gust, 3)
-        self.P44 = v(self.r_p16, 16).reshape(4, 4, n)
-        self.R18 = v(self.r_r18, 18)
-        self.RR = self.R18.reshape(2, 3, 3, n)
-        self.vr, self.vv = v(self.r_vr, 3), v(self.r_vv, 3)
-        b = self.r_b
-        self.B = v(b, 10)
-        self.sqin, self.sqout, self.mx = v(b, 2), v(b + 2, 2), v(b + 6, 2)
-        self.vaf = v(b + 1, 2, 2)  # [Va2, Va]
-        self.vaom = v(b + 3, 2)  # [Va, Omega]
-        self.vo_oo = v(b + 5, 2, 4)  # [Va Omega, Omega^2]
-        self.tqf = v(b + 1, 3, 4)  # [Va2, Va Omega, Omega^2]
-        self.div = v(self.r_div, 3)  # [cos a, tan b, sin a]
-        self.saca = v(self.r_div + 2, 2, -2)
-        self.casa = v(self.r_div, 2, 2)
-        self.F = v(self.r_f, 5)
-        self.F1 = self.F[None]
-        self.LIN = v(self.r_lin, _NLIN)
-        self.clcd = v(self.r_clcd, 2)
-        self.m1, self.m2 = v(self.r_m1, 2), v(self.r_m2, 2)
-        self.aer, self.tq = v(self.r_aer, 6), v(self.r_tq, 2)
-        self.pd = v(self.r_pd, 2)
-        self.S30 = v(self.r_s30, 30).reshape(10, 3, n)
-        self.floor = np.array([[1e-300], [floor_va]])
-        self.scale = WS[b + 1]  # row that scales the coefficients (Va2)
-        # separate buffers (never gathered from)
-        self.T36 = np.empty((36, n))
-        self.PR = np.empty((2, 3, 3, n))
-        self.LB = np.empty((_NLIN, 6, n))
-        self.LB[:, 5] = c.K0L[:, None]
-        self.LB5 = self.LB[:, :5]
-        self.PB = np.empty((2, 3, n))
-        self.PB[1, 2] = -c.p_e0
-        self.PB2 = self.PB[:, :2]
-        self.TB = np.empty((2, 3, n))
-        self.GB = np.empty(n, dtype=bool)
-        self.G50 = np.empty((50, n))
-        self.G53 = self.G50.reshape(10, 5, n)
-        self.QQ = np.empty((4, n))
-        self.has_gust = False
-        # gather tables with workspace row numbers
-        p16 = self.r_p16
-        self.RIDX = np.array(
-            [p16 + i for i in _RIDX[0]] + [p16 + i for i in _RIDX[1]], dtype=np.intp
+
+
+@njit(cache=True)
+def _propulsion_loop(af, Va, delta_t, out):
+    for i in range(Va.shape[0]):
+        out[i, 0], out[i, 1] = propulsion_k(af, Va[i], Va[i] * Va[i], delta_t[i])
+
+
+@njit(cache=True)
+def _forces_moments_loop(af, x, delta, wind_n, gust_b, f_b, tau_b):
+    vr_b = np.empty(3)
+    for i in range(x.shape[0]):
+        air_velocity_k(x[i], wind_n[i], vr_b)
+        for j in range(3):
+            vr_b[j] -= gust_b[i, j]
+        forces_moments_k(af, x[i], delta[i], vr_b, f_b[i], tau_b[i])
+
+
+@njit(cache=True)
+def _rigid_body_loop(af, x, f_b, tau_b, x_dot):
+    for i in range(x.shape[0]):
+        rigid_body_k(af, x[i], f_b[i], tau_b[i], x_dot[i])
+
+
+@njit(cache=True)
+def _derivatives_loop(af, x, delta, wind_n, gust_b, x_dot):
+    for i in range(x.shape[0]):
+        derivatives_k(af, x[i], delta[i], wind_n[i], gust_b[i], x_dot[i])
+
+
+@njit(cache=True)
+def _step_loop(af, x, delta, wind_n, gust_b, dt, x_out):
+    work = np.empty((4, 13))
+    for i in range(x.shape[0]):
+        rk4_step_k(af, x[i], delta[i], wind_n[i], gust_b[i], dt, work, x_out[i])
+
+
+@njit(cache=True)
+def _q_bw_loop(alpha, beta, out):
+    for i in range(alpha.shape[0]):
+        q_bw_k(alpha[i], beta[i], out[i])
+
+
+@njit(cache=True)
+def _wind_frame_loop(x, wind_n, gust_b, vr_b, air, q_nw):
+    for i in range(x.shape[0]):
+        Va, alpha, beta = air_data_k(x[i], wind_n[i], gust_b[i], vr_b[i])
+        air[i, 0], air[i, 1], air[i, 2] = Va, alpha, beta
+        q_bw_k(alpha, beta, q_nw[i])
+        quat_multiply_k(x[i, 6:10], q_nw[i], q_nw[i])  # q_nw = q_nb (x) q_bw
+
+
+@njit(cache=True)
+def _moment_allocation_loop(af, Va, alpha, beta, w_nb_b, Q_p, tau0, B):
+    for i in range(Va.shape[0]):
+        moment_allocation_k(
+            af, Va[i], alpha[i], beta[i], w_nb_b[i], Q_p[i], tau0[i], B[i]
         )
-        self.RIG_IDX, self.RIG_C = self._rigid_table(forces_given=False)
-
-    def _rigid_table(self, forces_given: bool):
-        """(50,) rows and (50, 1) coefficients of rigid-body derivative rows 3:13."""
-        c, s30, aer = self.c, self.r_s30, self.r_aer
-        r2 = self.r_r18 + 6  # R_b_n row 2: gravity direction in b
-        t_row, q_row = self.r_tq, self.r_tq + 1
-
-        def P(i, j):  # Z_i * w_j, Z = [v_b, q_nb, w_nb_b]
-            return s30 + 3 * i + j
-
-        g1, g2, g5, g6, g7, G = c.gam
-        af = c.af
-        Jx, Jy, Jz, Jxz = af.Jx, af.Jy, af.Jz, af.Jxz
-        im = 1.0 / af.mass
-        kf = im if forces_given else c.kq * im  # f rows: f_b, or coefficient * Va2
-        kt = 1.0 if forces_given else c.kq
-        u, e, w = (0, 1, 2), (3, 4, 5, 6), (7, 8, 9)
-        rows = [
-            [(P(u[1], 2), 1.0), (P(u[2], 1), -1.0), (aer, kf)],
-            [(P(u[2], 0), 1.0), (P(u[0], 2), -1.0), (aer + 1, kf)],
-            [(P(u[0], 1), 1.0), (P(u[1], 0), -1.0), (aer + 2, -kf)],
-            [(P(e[1], 0), -0.5), (P(e[2], 1), -0.5), (P(e[3], 2), -0.5)],
-            [(P(e[0], 0), 0.5), (P(e[2], 2), 0.5), (P(e[3], 1), -0.5)],
-            [(P(e[0], 1), 0.5), (P(e[1], 2), -0.5), (P(e[3], 0), 0.5)],
-            [(P(e[0], 2), 0.5), (P(e[1], 1), 0.5), (P(e[2], 0), -0.5)],
-            [(P(w[0], 1), g1), (P(w[1], 2), -g2), (aer + 3, kt * Jz / G),
-             (aer + 5, kt * Jxz / G)],
-            [(P(w[0], 2), g5), (P(w[0], 0), -g6), (P(w[2], 2), g6),
-             (aer + 4, kt / Jy)],
-            [(P(w[0], 1), g7), (P(w[1], 2), -g1), (aer + 3, kt * Jxz / G),
-             (aer + 5, kt * Jx / G)],
-        ]  # fmt: skip
-        if forces_given:
-            rows[2][2] = (aer + 2, kf)
-        else:
-            for i in range(3):
-                rows[i].append((r2 + i, af.gravity))
-            rows[0].append((t_row, im))
-            rows[7].append((q_row, -Jz / G))
-            rows[9].append((q_row, -Jxz / G))
-        rows = [row + [(self.r_zero, 0.0)] * (5 - len(row)) for row in rows]
-        idx = np.array([t[0] for row in rows for t in row], dtype=np.intp)
-        coef = np.array([t[1] for row in rows for t in row])[:, None]
-        return idx, coef
-
-    # ---------------------------------------------------------------- inputs
-    def load_state(self, x2: FloatArray, wind_n, gust_b) -> None:
-        """State (n, 13) into X0; wind (n, 3)/(3,)/None and body gust to their rows."""
-        self.X[0][...] = x2.T
-        if wind_n is None:
-            self.wind.fill(0.0)
-        else:
-            self._load_rows(self.wind, wind_n, "wind_n")
-        self.has_gust = gust_b is not None
-        if self.has_gust:
-            self._load_rows(self.gust, gust_b, "gust_b")
-
-    def _load_rows(self, dst: FloatArray, a: ArrayLike, name: str) -> None:
-        """A (3,) or (n, 3) vector into the (3, n) rows ``dst``."""
-        a = np.asarray(a, dtype=np.float64)
-        if a.shape == (3,):
-            dst[...] = a[:, None]
-        elif a.shape == (self.n, 3):
-            dst[...] = a.T
-        else:
-            raise ValueError(
-                f"{name} must have shape ({self.n}, 3) or (3,), got {a.shape}"
-            )
-
-    def load_controls(self, D: FloatArray) -> None:
-        """Per-step constants from control rows D (4, n) (any strides)."""
-        c = self.c
-        lin0 = self.LB[:, 5]
-        np.multiply(c.KdL3, D[None, :3], out=self.LB[:, :3])
-        np.add.reduce(self.LB[:, :3], 1, None, lin0)
-        np.add(lin0, c.K0L[:, None], out=lin0)
-        self.motor_K(D[3])
-
-    def motor_K(self, delta_t) -> None:
-        c = self.c
-        np.multiply(delta_t, -c.p_K1, out=self.PB[0, 2])
-        np.add(self.PB[0, 2], c.p_K0, out=self.PB[0, 2])
-
-    # ---------------------------------------------------------------- kernels
-    def air(self, s: int, k: int) -> None:
-        """Rotation, p_dot, air data and the features F of state s (0: X0, 1: XS)."""
-        mul, add = np.multiply, np.add
-        mul(self.Q41[s], self.Q14[s], out=self.P44)
-        np.take(self.WS, self.RIDX, 0, self.T36, "clip")
-        mul(self.T36, _RSGN, out=self.T36)
-        add(self.T36[:18], self.T36[18:], out=self.R18)
-        add(self.R18, _RC18, out=self.R18)
-        mul(self.RR, self.VW[s], out=self.PR)
-        add.reduce(self.PR, 2, None, self.OUT[k])  # [R v_b -> p_dot; R^T wind_n]
-        vr, WS, b = self.vr, self.WS, self.r_b
-        np.subtract(self.V[s], self.WB[k], out=vr)
-        if self.has_gust:
-            np.subtract(vr, self.gust, out=vr)
-        vv = self.vv
-        mul(vr, vr, out=vv)
-        add(vv[0], vv[2], out=WS[b])
-        add(WS[b], vv[1], out=WS[b + 1])
-        np.sqrt(self.sqin, out=self.sqout)  # [sh, Va]
-        np.maximum(self.sqout, self.floor, out=self.mx)
-        np.divide(vr, WS[b + 6], out=self.div)  # [cos a, tan b, sin a]
-        F = self.F
-        np.arctan2(vr[2], vr[0], out=F[0])
-        np.arctan(self.div[1], out=F[1])
-        np.divide(self.W[s], WS[b + 7], out=F[2:5])  # (p, q, r) / Va
-
-    def coeffs(self) -> None:
-        """Linear coefficient rows LIN (see ``_consts``)."""
-        np.multiply(self.c.KFL3, self.F1, out=self.LB5)
-        np.add.reduce(self.LB, 1, None, self.LIN)
-
-    def stall_den(self) -> None:
-        """``1 / (1 - sigma) = s_a + s_b cosh(M alpha)`` into r_ch (PHYSICS §2.2)."""
-        ch, c = self.WS[self.r_ch], self.c
-        np.cosh(self.LIN[7], out=ch)
-        np.multiply(ch, c.s_b0, out=ch)
-        np.add(ch, c.s_a0, out=ch)
-
-    def drag(self) -> None:
-        """C_D into clcd[1] (post-stall drag needs :meth:`stall_den` first)."""
-        WS, c, L = self.WS, self.c, self.LIN
-        t2 = WS[self.r_t2]
-        np.multiply(L[8], L[8], out=t2)  # k_ind (C_L0 + C_La alpha)^2
-        if c.post_stall:
-            t1, sa = WS[self.r_t1], self.div[2]
-            np.multiply(sa, sa, out=t1)
-            np.abs(sa, out=self.clcd[1])
-            np.multiply(t1, self.clcd[1], out=t1)
-            np.add(t1, t1, out=t1)  # 2 |sin a|^3
-            np.subtract(t2, t1, out=t2)
-            np.divide(t2, WS[self.r_ch], out=t2)
-            np.add(t2, t1, out=t2)
-        np.add(t2, L[2], out=self.clcd[1])
-
-    def aero(self) -> None:
-        """Stall-blended lift and drag; AER = [X, C_Y, -Z, b C_l, c C_m, b C_n] * Va2
-        with X, Z the body-axis aerodynamic force coefficients (PHYSICS §2.2)."""
-        WS, L = self.WS, self.LIN
-        mul, add = np.multiply, np.add
-        self.coeffs()
-        ch, t1, t2 = WS[self.r_ch], WS[self.r_t1], WS[self.r_t2]
-        flat = WS[self.r_flat]
-        self.stall_den()
-        sa = self.div[2]
-        np.abs(sa, out=t1)
-        mul(sa, self.div[0], out=t2)
-        mul(t1, t2, out=flat)
-        add(flat, flat, out=flat)  # 2 sign(a) sin^2 a cos a
-        np.subtract(L[6], flat, out=t1)
-        np.divide(t1, ch, out=t1)
-        add(t1, flat, out=t1)
-        add(t1, L[0], out=self.clcd[0])  # C_L
-        self.drag()
-        mul(self.clcd, self.saca, out=self.m1)  # [C_L sin a, C_D cos a]
-        mul(self.clcd, self.casa, out=self.m2)  # [C_L cos a, C_D sin a]
-        np.subtract(self.m1[0], self.m1[1], out=L[0])
-        add(self.m2[0], self.m2[1], out=L[2])
-        mul(L[0:6], self.scale, out=self.aer)
-
-    def prop(self) -> None:
-        """Thrust and torque [T_p, Q_p] rows (PHYSICS §2.3) at the motor term in PB.
-
-        ``Omega = sqrt(max(d2 Va^2 + d1 Va + K, 0)) - (e1 Va + e0)`` (the quadratic
-        formula with 1/(2a) folded in), and thrust and torque as polynomials in
-        (Omega, Va): ``rho D^4 C_T(J) Omega^2 / (4 pi^2) = A0 Omega^2 + A1 Va Omega +
-        A2 Va^2`` with ``J = 2 pi Va / (Omega D)``, which needs no division by Omega.
-        A stopped propeller (Omega < 1 rad/s) gives nothing.
-        """
-        c, pd, WS, b = self.c, self.pd, self.WS, self.r_b
-        np.multiply(c.KP3, self.vaf[None], out=self.PB2)
-        np.add.reduce(self.PB, 1, None, pd)
-        np.maximum(pd[0], _ZERO0, out=pd[0])
-        np.sqrt(pd[0], out=pd[0])
-        np.add(pd[0], pd[1], out=WS[b + 4])
-        np.multiply(self.vaom, WS[b + 4], out=self.vo_oo)
-        np.multiply(c.KTQ3, self.tqf[None], out=self.TB)
-        np.add.reduce(self.TB, 1, None, self.tq)
-        np.greater_equal(WS[b + 4], _ONE0, out=self.GB)
-        np.multiply(self.tq, self.GB, out=self.tq)
-
-    def rigid(self, s: int, k: int, idx=None, coef=None) -> None:
-        """Rows 3:13 of the state derivative (PHYSICS §2.1) into K[k]."""
-        np.multiply(self.ZX[s], self.WX[s], out=self.S30)
-        np.take(self.WS, self.RIG_IDX if idx is None else idx, 0, self.G50, "clip")
-        np.multiply(self.G50, self.RIG_C if coef is None else coef, out=self.G50)
-        np.add.reduce(self.G53, 1, None, self.KD[k])
-
-    def deriv(self, s: int, k: int) -> None:
-        self.air(s, k)
-        self.aero()
-        self.prop()
-        self.rigid(s, k)
-
-    def rk4(self, dt: float) -> FloatArray:
-        """One RK4 step from X0 with the loaded controls and wind; new (13, n) array."""
-        mul, add = np.multiply, np.add
-        X0, XS = self.X
-        K1, K2, K3, K4 = self.K
-        h, dt, dt6 = np.array(0.5 * dt), np.array(dt), np.array(dt / 6.0)
-        self.deriv(0, 0)
-        mul(K1, h, out=XS)
-        add(XS, X0, out=XS)
-        self.deriv(1, 1)
-        mul(K2, h, out=XS)
-        add(XS, X0, out=XS)
-        self.deriv(1, 2)
-        mul(K3, dt, out=XS)
-        add(XS, X0, out=XS)
-        self.deriv(1, 3)
-        K2 += K3
-        K2 *= _TWO0
-        K2 += K1
-        K2 += K4
-        K2 *= dt6
-        out = add(K2, X0)
-        Q, QQ = out[6:10], self.QQ
-        mul(Q, Q, out=QQ)
-        nq = np.add.reduce(QQ, 0)
-        np.sqrt(nq, out=nq)
-        np.divide(Q, nq, out=Q)
-        return out
 
 
-_WORK: dict[tuple, _Work] = {}
-_AIR_AF = AEROSONDE_50  # air data does not depend on the airframe
+@njit(cache=True)
+def _thrust_inverse_loop(af, Va, Va2, T, T0, out):
+    for i in range(Va.shape[0]):
+        out[i] = thrust_inverse_k(af, Va[i], Va2[i], T[i], T0[i])
 
 
-def _work(c: _Consts, n: int, tag: object = None, floor_va: float = _TINY_VA) -> _Work:
-    """Cached workspace for (airframe, n, tag) in this thread."""
-    key = (id(c), n, tag, floor_va, threading.get_ident())
-    w = _WORK.get(key)
-    if w is None or w.c is not c:
-        if len(_WORK) > 64:
-            _WORK.clear()
-        w = _WORK[key] = _Work(c, n, floor_va)
-    return w
+@njit(cache=True)
+def _control_terms_loop(af, x, wind_n, delta_t_prev, Va_min, vr_b, out):
+    for i in range(x.shape[0]):
+        ct = control_terms_k(af, x[i], wind_n[i], delta_t_prev[i], Va_min, vr_b[i])
+        for j in range(len(ct)):
+            out[j, i] = ct[j]
 
 
-def _coeffs_T(c: _Consts, lin0, Va, alpha, beta, W):
-    """(6, n) linear coefficient rows (see ``_consts``), controls included via lin0."""
-    n = Va.shape[0]
-    F = np.empty((5, n))
-    F[0] = alpha
-    F[1] = beta
-    np.multiply(W, 0.5 / np.maximum(Va, _TINY_VA), out=F[2:5])
-    return lin0 + (c.KF * F).sum(1)
-
-
-# --------------------------------------------------------------------------------------
+# ======================================================================================
 # Public boundary: (n, k) arrays, cheap shape checks only.
 
 
+def _params(af: Airframe | AirframeParams) -> AirframeParams:
+    return af if isinstance(af, AirframeParams) else af.params
+
+
 def _batch(a: ArrayLike, k: int, name: str) -> tuple[FloatArray, bool]:
+    """(n, k) C-contiguous float64 and whether the input was a single (k,) row."""
     a = np.asarray(a, dtype=np.float64)
     if a.ndim == 1 and a.shape[0] == k:
-        return a[None], True
+        return np.ascontiguousarray(a[None]), True
     if a.ndim != 2 or a.shape[1] != k:
         raise ValueError(f"{name} must have shape (n, {k}) or ({k},), got {a.shape}")
-    return a, False
+    return np.ascontiguousarray(a), False
 
 
-def _rows(a: ArrayLike | None, k: int, n: int, name: str) -> FloatArray | None:
-    """(n, k) or (k,) -> contiguous (k, n) rows; None stays None."""
+def _rows(a: ArrayLike | None, k: int, n: int, name: str) -> FloatArray:
+    """(n, k) or (k,) -> C-contiguous (n, k); None -> zeros."""
     if a is None:
-        return None
+        return np.zeros((n, k))
     a = np.asarray(a, dtype=np.float64)
     if a.shape == (k,):
-        return np.repeat(a[:, None], n, axis=1)
+        return np.ascontiguousarray(np.broadcast_to(a, (n, k)))
     if a.shape != (n, k):
         raise ValueError(f"{name} must have shape ({n}, {k}) or ({k},), got {a.shape}")
-    return np.ascontiguousarray(a.T)
+    return np.ascontiguousarray(a)
+
+
+def _flat(*arrays: ArrayLike) -> tuple[tuple[int, ...], list[FloatArray]]:
+    """Broadcast to one shape; return it and contiguous 1-D float64 copies."""
+    b = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in arrays))
+    return b[0].shape, [np.ascontiguousarray(v).reshape(-1) for v in b]
 
 
 def air_data(x: ArrayLike, wind_n: ArrayLike | None, gust_b=None) -> AirData:
@@ -675,17 +706,16 @@ def air_data(x: ArrayLike, wind_n: ArrayLike | None, gust_b=None) -> AirData:
 
     Returns:
         :class:`AirData`; ``vr_b`` is ``v_b - R_n_b wind_n - gust_b``. The same
-        arithmetic as inside :func:`step` (``beta = atan(v_r / sqrt(u_r^2 + w_r^2))``).
+        kernel as inside :func:`step` (``beta = atan(v_r / sqrt(u_r^2 + w_r^2))``).
     """
     x2, single = _batch(x, 13, "x")
     n = x2.shape[0]
-    w = _work(_consts(_AIR_AF), n, "air")
-    w.load_state(x2, wind_n, gust_b)
-    w.air(0, 0)
-    out = AirData(w.vr.T.copy(), w.WS[w.r_b + 3].copy(), w.F[0].copy(), w.F[1].copy())
+    vr_b, air = np.empty((n, 3)), np.empty((n, 3))
+    wind, gust = _rows(wind_n, 3, n, "wind_n"), _rows(gust_b, 3, n, "gust_b")
+    _air_data_loop(x2, wind, gust, vr_b, air)
     if single:
-        return AirData(out.vr_b[0], out.Va[0], out.alpha[0], out.beta[0])
-    return out
+        return AirData(vr_b[0], air[0, 0], air[0, 1], air[0, 2])
+    return AirData(vr_b, air[:, 0].copy(), air[:, 1].copy(), air[:, 2].copy())
 
 
 def propulsion(af: Airframe, Va: ArrayLike, delta_t: ArrayLike):
@@ -700,28 +730,10 @@ def propulsion(af: Airframe, Va: ArrayLike, delta_t: ArrayLike):
         ``(T_p, Q_p)``: thrust along +x_b [N] (negative when windmilling) and
         propeller torque [N m] (enters the roll moment as ``-Q_p``), each (...).
     """
-    c = _consts(af)
-    Va, dt_ = np.broadcast_arrays(np.asarray(Va, float), np.asarray(delta_t, float))
-    shape = Va.shape
-    Va = Va.reshape(-1)
-    w = _work(c, Va.shape[0], "prop")
-    b = w.r_b
-    w.WS[b + 3] = Va
-    np.multiply(Va, Va, out=w.WS[b + 1])
-    w.motor_K(dt_.reshape(-1))
-    w.prop()
-    return w.tq[0].reshape(shape).copy(), w.tq[1].reshape(shape).copy()
-
-
-def _forces(w: _Work) -> tuple[FloatArray, FloatArray]:
-    """(3, n) f_b (gravity, aerodynamics, thrust) and tau_b from the kernel rows."""
-    c = w.c
-    f = np.multiply(w.aer[0:3], c.kq * _SIGN_F)
-    f[0] += w.tq[0]
-    f += c.mg * w.R18[6:9]
-    tau = np.multiply(w.aer[3:6], c.kq)
-    tau[0] -= w.tq[1]
-    return f, tau
+    shape, (Va, dt_) = _flat(Va, delta_t)
+    out = np.empty((Va.shape[0], 2))
+    _propulsion_loop(_params(af), Va, dt_, out)
+    return out[:, 0].reshape(shape), out[:, 1].reshape(shape)
 
 
 def forces_moments(
@@ -744,19 +756,19 @@ def forces_moments(
         ``(f_b, tau_b)``: (n, 3) force [N] and (n, 3) moment about the CG [N m], body
         axes ((3,) each for a single aircraft).
     """
-    c = _consts(af)
     x2, single = _batch(x, 13, "x")
     n = x2.shape[0]
-    w = _work(c, n)
-    w.load_state(x2, wind_n, gust_b)
-    w.load_controls(_ctrl_rows(delta, n))
-    w.air(0, 0)
-    w.aero()
-    w.prop()
-    f, tau = _forces(w)
-    if single:
-        return f[:, 0], tau[:, 0]
-    return f.T, tau.T
+    f_b, tau_b = np.empty((n, 3)), np.empty((n, 3))
+    _forces_moments_loop(
+        _params(af),
+        x2,
+        _rows(delta, 4, n, "delta"),
+        _rows(wind_n, 3, n, "wind_n"),
+        _rows(gust_b, 3, n, "gust_b"),
+        f_b,
+        tau_b,
+    )
+    return (f_b[0], tau_b[0]) if single else (f_b, tau_b)
 
 
 def derivatives(
@@ -773,29 +785,13 @@ def derivatives(
     Returns:
         (n, 13) or (13,) ``x_dot``; the quaternion part is ``0.5 q_nb (x) [0, w_nb_b]``.
     """
-    c = _consts(af)
     x2, single = _batch(x, 13, "x")
     n = x2.shape[0]
-    w = _work(c, n, "deriv")
-    if not hasattr(w, "RIG_F"):
-        w.RIG_F = w._rigid_table(forces_given=True)
-    w.load_state(x2, None, None)
-    w.air(0, 0)  # p_dot = R_b_n v_b
-    w.aer[0:3] = _rows(f_b, 3, n, "f_b")
-    w.aer[3:6] = _rows(tau_b, 3, n, "tau_b")
-    w.rigid(0, 0, *w.RIG_F)
-    Xd = w.K[0].T.copy()
-    return Xd[0] if single else Xd
-
-
-def _ctrl_rows(delta: ArrayLike, n: int) -> FloatArray:
-    """(4, n) control rows (a transposed view where possible)."""
-    d = np.asarray(delta, dtype=np.float64)
-    if d.shape == (n, 4):
-        return d.T
-    if d.shape == (4,):
-        return np.broadcast_to(d[:, None], (4, n))
-    raise ValueError(f"delta must have shape ({n}, 4) or (4,), got {d.shape}")
+    x_dot = np.empty((n, 13))
+    _rigid_body_loop(
+        _params(af), x2, _rows(f_b, 3, n, "f_b"), _rows(tau_b, 3, n, "tau_b"), x_dot
+    )
+    return x_dot[0] if single else x_dot
 
 
 def step(
@@ -820,18 +816,21 @@ def step(
         gust_b: optional (n, 3) or (3,) extra wind in body axes [m/s].
 
     Returns:
-        (n, 13) or (13,) next state. A new array; for speed it is Fortran-ordered (the
-        transpose of the internal (13, n) buffer), which only matters to code that
-        relies on memory layout.
+        (n, 13) or (13,) next state (a new array).
     """
-    c = _consts(af)
     x2, single = _batch(x, 13, "x")
     n = x2.shape[0]
-    w = _work(c, n)
-    w.load_state(x2, wind_n, gust_b)
-    w.load_controls(_ctrl_rows(delta, n))
-    out = w.rk4(dt)
-    return out[:, 0] if single else out.T
+    x_out = np.empty((n, 13))
+    _step_loop(
+        _params(af),
+        x2,
+        _rows(delta, 4, n, "delta"),
+        _rows(wind_n, 3, n, "wind_n"),
+        _rows(gust_b, 3, n, "gust_b"),
+        float(dt),
+        x_out,
+    )
+    return x_out[0] if single else x_out
 
 
 def q_bw(alpha: ArrayLike, beta: ArrayLike) -> FloatArray:
@@ -846,10 +845,10 @@ def q_bw(alpha: ArrayLike, beta: ArrayLike) -> FloatArray:
     Returns:
         (..., 4).
     """
-    alpha, beta = np.broadcast_arrays(np.asarray(alpha, float), np.asarray(beta, float))
-    ca, sa = np.cos(0.5 * alpha), np.sin(0.5 * alpha)
-    cb, sb = np.cos(0.5 * beta), np.sin(0.5 * beta)
-    return np.stack((ca * cb, -sa * sb, -sa * cb, ca * sb), axis=-1)
+    shape, (alpha, beta) = _flat(alpha, beta)
+    out = np.empty((alpha.shape[0], 4))
+    _q_bw_loop(alpha, beta, out)
+    return out.reshape(shape + (4,))
 
 
 def wind_frame(
@@ -866,9 +865,14 @@ def wind_frame(
         ``(q_nw, air)``: (n, 4) (or (4,)) unit quaternion rotating w into n, and
         :class:`AirData`. By construction ``R_b_w vr_b = [Va, 0, 0]``.
     """
-    air = air_data(x, wind_n, gust_b)
-    x = np.asarray(x, dtype=np.float64)
-    return quat_multiply(x[Q_NB], q_bw(air.alpha, air.beta)), air
+    x2, single = _batch(x, 13, "x")
+    n = x2.shape[0]
+    vr_b, air, q_nw = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4))
+    wind, gust = _rows(wind_n, 3, n, "wind_n"), _rows(gust_b, 3, n, "gust_b")
+    _wind_frame_loop(x2, wind, gust, vr_b, air, q_nw)
+    if single:
+        return q_nw[0], AirData(vr_b[0], air[0, 0], air[0, 1], air[0, 2])
+    return q_nw, AirData(vr_b, air[:, 0].copy(), air[:, 1].copy(), air[:, 2].copy())
 
 
 def moment_allocation_terms(
@@ -881,8 +885,8 @@ def moment_allocation_terms(
 ) -> tuple[FloatArray, FloatArray]:
     """Affine moment model ``tau_b = tau0 + B @ [delta_a, delta_e, delta_r]`` (§5.3).
 
-    Uses the same coefficient tables as :func:`forces_moments`, so that
-    ``tau0 + B @ [da, de, dr]`` equals its moment exactly (up to rounding).
+    Uses the moment equations of :func:`forces_moments`, so that ``tau0 + B @ [da,
+    de, dr]`` equals its moment (up to rounding).
 
     Args:
         af: airframe.
@@ -895,18 +899,17 @@ def moment_allocation_terms(
         ``(tau0, B)``: (n, 3) moment at zero deflection [N m] and (n, 3, 3) moment per
         radian of ``[delta_a, delta_e, delta_r]`` [N m/rad].
     """
-    c = _consts(af)
-    Va = np.atleast_1d(np.asarray(Va, dtype=np.float64))
+    Va = np.ascontiguousarray(np.atleast_1d(np.asarray(Va, dtype=np.float64)))
     n = Va.shape[0]
-    alpha = np.broadcast_to(np.asarray(alpha, dtype=np.float64), (n,))
-    beta = np.broadcast_to(np.asarray(beta, dtype=np.float64), (n,))
-    W = _rows(w_nb_b, 3, n, "w_nb_b")
-    K = _coeffs_T(c, np.repeat(c.K0[:, None], n, axis=1), Va, alpha, beta, W)
-    qS = c.kq * (Va * Va)
-    tau0 = (K[3:6] * qS).T.copy()
-    tau0[:, 0] -= Q_p
-    # Columns [da, de, dr] of Kd rows 3:6 (Kd columns are [de, da, dr]).
-    B = c.Kd[3:6][:, [1, 0, 2]] * qS[:, None, None]
+    _, (alpha, beta, Q_p) = _flat(
+        np.broadcast_to(np.asarray(alpha, float), (n,)),
+        np.broadcast_to(np.asarray(beta, float), (n,)),
+        np.broadcast_to(np.asarray(Q_p, float), (n,)),
+    )
+    tau0, B = np.empty((n, 3)), np.empty((n, 3, 3))
+    _moment_allocation_loop(
+        _params(af), Va, alpha, beta, _rows(w_nb_b, 3, n, "w_nb_b"), Q_p, tau0, B
+    )
     return tau0, B
 
 
@@ -917,32 +920,10 @@ def thrust_inverse(
 
     Returns a new (n,) array of throttles in [0, 1].
     """
-    c = _consts(af)
-    # kT (C_T0 W^2 + C_T1 kJ Va W + C_T2 kJ^2 Va^2) = T, larger root in W:
-    # W = (sqrt(disc) - B) / (2 A), disc = B^2 - 4 A C = cd Va^2 + 4 A T.
-    A = c.kT * c.CT[2]
-    k1 = c.kT * c.CT[1] * c.kJ
-    k2 = c.kT * c.CT[0] * c.kJ * c.kJ
-    disc = np.multiply(Va2, k1 * k1 - 4.0 * A * k2)
-    disc += (4.0 * A) * T
-    bad = np.less(disc, 0.0)
-    np.logical_or(bad, np.less_equal(T, T0), out=bad)
-    Om = np.maximum(disc, 0.0)
-    np.sqrt(Om, out=Om)
-    Om *= 0.5 / A
-    Om -= (0.5 * k1 / A) * Va
-    # motor: a W^2 + (b1 Va + b0) W + c2 Va^2 + ci0 + cV delta_t = 0
-    dt_ = np.multiply(Om, c.p_a)
-    dt_ += c.p_b1 * Va
-    dt_ += c.p_b0
-    dt_ *= Om
-    dt_ += c.p_c2 * Va2
-    dt_ += c.p_ci0
-    dt_ *= -1.0 / c.p_cV
-    np.copyto(dt_, 0.0, where=bad)
-    np.maximum(dt_, 0.0, out=dt_)
-    np.minimum(dt_, 1.0, out=dt_)
-    return dt_
+    shape, (Va, Va2, T, T0) = _flat(Va, Va2, T, T0)
+    out = np.empty(Va.shape[0])
+    _thrust_inverse_loop(_params(af), Va, Va2, T, T0, out)
+    return out.reshape(shape)
 
 
 def thrust_for(af: Airframe, Va: ArrayLike, T_req: ArrayLike) -> FloatArray:
@@ -963,35 +944,18 @@ def thrust_for(af: Airframe, Va: ArrayLike, T_req: ArrayLike) -> FloatArray:
     Returns:
         (...) throttle in [0, 1].
     """
-    Va, T = np.broadcast_arrays(np.asarray(Va, float), np.asarray(T_req, float))
-    shape = Va.shape
-    Va, T = Va.reshape(-1), T.reshape(-1)
+    shape, (Va, T) = _flat(Va, T_req)
     T0, _ = propulsion(af, Va, 0.0)
     return thrust_inverse(af, Va, Va * Va, T, T0).reshape(shape)
 
 
 class ControlTerms(NamedTuple):
-    """What the autopilot needs of the model at the current state.
+    """What the autopilot needs of the model at the current state (batched).
 
-    (k, n) rows, views into the workspace, valid until its next use. ``Va_s`` is
-    ``max(Va, Va_min)``, used for the rate non-dimensionalisation, the dynamic pressure
-    ``qS = 1/2 rho S Va_s^2`` and the divisions.
-
-    Attributes:
-        X: (13, n) state rows.
-        vr: (3, n) air-relative velocity in body axes [m/s].
-        ab: (2, n) ``[alpha, beta]`` [rad].
-        Va, Va2, Va_s: (n,) airspeed, its square (``|vr|^2``) and the floored airspeed.
-        cacb: (n,) ``cos(alpha) cos(beta) = u_r / Va_s``.
-        qS: (n,) ``1/2 rho S Va_s^2`` [N].
-        tau0: (3, n) moment at zero surface deflection, propeller torque of
-            ``delta_t_prev`` included [N m]; ``tau = tau0 + qS K_m [de, da, dr]``.
-        F0: (n,) ``F_x^w`` (along the air velocity) of aerodynamics plus gravity,
-            without thrust, at zero surface deflection [N] (PHYSICS §1.3, §5.5).
-        dF: (3, n) its derivative by ``[delta_e, delta_a, delta_r]`` [N/rad] (exact:
-            drag and side force are affine in the deflections, lift does no work
-            along x_w).
-        T0: (n,) ``T_p(Va, 0)`` [N].
+    (k, n) rows (component-major; new arrays). Fields as in
+    :class:`AircraftControlTerms`, stacked: ``ab = [alpha, beta]``, ``tau0 = [l, m,
+    n]``, ``dF = [dF_e, dF_a, dF_r]``; ``X`` is the state, ``vr`` the air-relative
+    velocity in body axes.
     """
 
     X: FloatArray
@@ -1008,102 +972,81 @@ class ControlTerms(NamedTuple):
     T0: FloatArray
 
 
-def control_workspace(af: Airframe, n: int, Va_min: float, extra: int = 0) -> _Work:
-    """A private workspace for :func:`control_terms` (one per autopilot).
+class ControlWorkspace(NamedTuple):
+    """Airframe, batch size and airspeed floor for :func:`control_terms`."""
 
-    ``extra`` more rows from ``w.r_user + 16`` on are left to the caller.
-    """
-    return _Work(_consts(af), int(n), float(Va_min), 16 + int(extra))
+    af: AirframeParams
+    n: int
+    Va_min: float
+
+
+def control_workspace(
+    af: Airframe, n: int, Va_min: float, extra: int = 0
+) -> ControlWorkspace:
+    """The settings of :func:`control_terms` for n aircraft (``extra`` is unused)."""
+    return ControlWorkspace(_params(af), int(n), float(Va_min))
 
 
 def control_terms(
-    w: _Work, x: FloatArray, wind_n: ArrayLike, delta_t_prev: FloatArray
+    w: ControlWorkspace, x: FloatArray, wind_n: ArrayLike, delta_t_prev: ArrayLike
 ) -> ControlTerms:
-    """Air data, moment and airspeed model terms at state x in one pass (§5.3, §5.5).
+    """Air data, moment and airspeed model terms at state x (§5.3, §5.5).
 
-    Uses the kernel of :func:`step` (same air data, coefficient tables, stall-blended
-    drag and propulsion), with zero surface deflections.
+    One compiled loop over :func:`control_terms_k`.
 
     Args:
-        w: workspace from :func:`control_workspace`.
+        w: from :func:`control_workspace`.
         x: (n, 13) state.
         wind_n: (n, 3) or (3,) total wind in NED [m/s].
         delta_t_prev: (n,) throttle for the propeller torque in ``tau0``.
 
     Returns:
-        :class:`ControlTerms` (views into ``w``).
+        :class:`ControlTerms`.
     """
-    c, WS, b, u = w.c, w.WS, w.r_b, w.r_user
-    mul = np.multiply
-    w.load_state(x, wind_n, None)
-    w.motor_K(delta_t_prev)
-    w.air(0, 0)
-    w.coeffs()
-    if c.post_stall:
-        w.stall_den()
-    w.drag()
-    L, vr, Va_s, sh = w.LIN, w.vr, WS[b + 7], WS[b + 2]
-    qS, a, tau0, F0 = WS[u], WS[u + 1], WS[u + 2 : u + 5], WS[u + 5]
-    dF = WS[u + 6 : u + 9]
-    T0, cacb, t1, t2 = WS[u + 9], WS[u + 10], WS[u + 11], WS[u + 12]
-    mul(Va_s, c.kq, out=a)  # qS / Va_s
-    mul(a, Va_s, out=qS)
-    w.prop()
-    mul(L[3:6], qS, out=tau0)
-    np.subtract(tau0[0], w.tq[1], out=tau0[0])
-    # F_x^w = (vr . f) / Va_s: qS (C_Y v_r - C_D sh) for the aerodynamic force, and
-    # m g (R_b_n vr)_z = m g (p_dot_z - wind_z) for gravity.
-    mul(L[1], vr[1], out=t1)
-    mul(w.clcd[1], sh, out=t2)
-    np.subtract(t1, t2, out=t1)
-    mul(t1, a, out=t1)
-    np.subtract(w.K[0][2], w.wind[2], out=t2)
-    mul(t2, c.mg, out=t2)
-    np.divide(t2, Va_s, out=t2)
-    np.add(t1, t2, out=F0)
-    mul(a, sh, out=t1)
-    mul(t1, -c.Kd[2, 0], out=dF[0])
-    mul(a, vr[1], out=t2)
-    mul(c.Kd[1, 1:, None], t2, out=dF[1:3])
-    np.divide(vr[0], Va_s, out=cacb)
-    w.PB[0, 2].fill(c.p_K0)
-    w.prop()
-    T0[...] = w.tq[0]
+    n = w.n
+    x2 = _rows(x, 13, n, "x")
+    dt_ = np.ascontiguousarray(np.broadcast_to(np.asarray(delta_t_prev, float), (n,)))
+    vr_b = np.empty((n, 3))
+    out = np.empty((len(AircraftControlTerms._fields), n))
+    wind = _rows(wind_n, 3, n, "wind_n")
+    _control_terms_loop(w.af, x2, wind, dt_, w.Va_min, vr_b, out)
+    Va, Va2, Va_s, _, _, cacb, qS, _, _, _, F0, _, _, _, T0 = out
     return ControlTerms(
-        w.X[0], vr, w.F[0:2], WS[b + 3], WS[b + 1], Va_s, cacb, qS, tau0, F0, dF, T0
+        x2.T, vr_b.T, out[3:5], Va, Va2, Va_s, cacb, qS, out[7:10], F0, out[11:14], T0
     )
 
 
 # --------------------------------------------------------------------------------------
-# Trim (PHYSICS §3.1).
+# Trim (PHYSICS §3.1): Levenberg-Marquardt in numpy around the compiled derivative.
 
 
 def _trim_states(Va: float, gamma: float, Z: FloatArray):
-    """States (13, k) and controls (4, k) for trim unknowns Z (6, k)."""
+    """States (k, 13) and controls (k, 4) for trim unknowns Z (6, k)."""
     alpha, beta = Z[0], Z[1]
     k = Z.shape[1]
-    X = np.zeros((13, k))
+    X = np.zeros((k, 13))
     cb = np.cos(beta)
-    X[3] = Va * np.cos(alpha) * cb
-    X[4] = Va * np.sin(beta)
-    X[5] = Va * np.sin(alpha) * cb
+    X[:, 3] = Va * np.cos(alpha) * cb
+    X[:, 4] = Va * np.sin(beta)
+    X[:, 5] = Va * np.sin(alpha) * cb
     th = 0.5 * (alpha + gamma)
-    X[6] = np.cos(th)
-    X[8] = np.sin(th)
-    D = Z[[2, 3, 4, 5]]
+    X[:, 6] = np.cos(th)
+    X[:, 8] = np.sin(th)
+    D = np.ascontiguousarray(Z[[2, 3, 4, 5]].T)
     return X, D
 
 
-def _trim_residual(c: _Consts, Va: float, gamma: float, Z: FloatArray) -> FloatArray:
+def _trim_residual(af: AirframeParams, Va: float, gamma: float, Z: FloatArray):
+    """(6, k) ``[v_b_dot, w_nb_b_dot]`` of :func:`derivatives_k` at the trim states."""
     X, D = _trim_states(Va, gamma, Z)
-    w = _work(c, X.shape[1], "trim")
-    w.load_state(X.T, None, None)
-    w.load_controls(D)
-    w.deriv(0, 0)
-    return w.K[0][[3, 4, 5, 10, 11, 12]]
+    k = X.shape[0]
+    x_dot = np.empty((k, 13))
+    zero = np.zeros((k, 3))
+    _derivatives_loop(af, X, D, zero, zero, x_dot)
+    return x_dot[:, [3, 4, 5, 10, 11, 12]].T
 
 
-def _lm(c, Va, gamma, z0, free, iters=60, tol=1e-13):
+def _lm(af, Va, gamma, z0, free, iters=60, tol=1e-13):
     """Levenberg-Marquardt on the free unknowns; forward-difference Jacobian."""
     z = z0.copy()
     idx = np.flatnonzero(free)
@@ -1113,7 +1056,7 @@ def _lm(c, Va, gamma, z0, free, iters=60, tol=1e-13):
     for _ in range(iters):
         Zp[:] = z[:, None]
         Zp[idx, np.arange(1, idx.size + 1)] += h
-        Rk = _trim_residual(c, Va, gamma, Zp)
+        Rk = _trim_residual(af, Va, gamma, Zp)
         r = Rk[:, 0]
         cost = r @ r
         if math.sqrt(cost) < tol:
@@ -1125,7 +1068,7 @@ def _lm(c, Va, gamma, z0, free, iters=60, tol=1e-13):
             dz = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
             zn = z.copy()
             zn[idx] += dz
-            rn = _trim_residual(c, Va, gamma, zn[:, None])[:, 0]
+            rn = _trim_residual(af, Va, gamma, zn[:, None])[:, 0]
             if rn @ rn < cost:
                 z = zn
                 lam = max(lam * 0.1, 1e-12)
@@ -1135,26 +1078,26 @@ def _lm(c, Va, gamma, z0, free, iters=60, tol=1e-13):
                 break
         if lam > 1e12 or np.max(np.abs(dz)) < 1e-15:
             break
-    r = _trim_residual(c, Va, gamma, z[:, None])[:, 0]
+    r = _trim_residual(af, Va, gamma, z[:, None])[:, 0]
     return z, float(np.sqrt(r @ r))
 
 
 @functools.lru_cache(maxsize=128)
 def _trim_cached(af: Airframe, Va: float, gamma: float) -> Trim:
-    c = _consts(af)
+    p = af.params
     z0 = np.array([0.05, 0.0, -0.1, 0.0, 0.0, 0.5])
     free = np.ones(6, dtype=bool)
-    z, res = _lm(c, Va, gamma, z0, free)
+    z, res = _lm(p, Va, gamma, z0, free)
     feasible = res < 1e-8
     if not (0.0 <= z[5] <= 1.0):
         z[5] = min(max(z[5], 0.0), 1.0)
         free[5] = False
-        z, res = _lm(c, Va, gamma, z, free)
+        z, res = _lm(p, Va, gamma, z, free)
         feasible = False
     if np.any(np.abs(z[2:5]) > af.delta_max):
         feasible = False
     X, _ = _trim_states(Va, gamma, z[:, None])
-    x = X[:, 0]
+    x = X[0]
     delta = z[[2, 3, 4, 5]]
     x.setflags(write=False)
     delta.setflags(write=False)
@@ -1164,8 +1107,8 @@ def _trim_cached(af: Airframe, Va: float, gamma: float) -> Trim:
 def trim(af: Airframe, Va: float, gamma: float = 0.0, *, strict: bool = True) -> Trim:
     """Straight, wings-level trim at airspeed Va and flight-path angle gamma (§3.1).
 
-    Solves ``v_b_dot = 0, w_nb_b_dot = 0`` for ``(alpha, beta, delta_e, delta_a,
-    delta_r, delta_t)`` by Levenberg-Marquardt (numpy only) from
+    Solves ``v_b_dot = 0, w_nb_b_dot = 0`` (:func:`derivatives_k`) for ``(alpha, beta,
+    delta_e, delta_a, delta_r, delta_t)`` by Levenberg-Marquardt from
     ``(0.05, 0, -0.1, 0, 0, 0.5)``, with ``theta = alpha + gamma``, ``phi = psi = 0``,
     ``w = 0``, no wind. If the solution needs ``delta_t`` outside [0, 1], the throttle
     is clamped and the other five unknowns are re-solved in the least-squares sense;
