@@ -14,37 +14,60 @@ design in that spirit:
   then saturation at ``+-af.delta_max`` (§5.3);
 * throttle: ``m Va_dot = T cos(alpha) cos(beta) + F0_x^w`` (F0: aerodynamic force plus
   gravity, without thrust) is feedback-linearised with PI action on ``V~`` and the
-  thrust is inverted in closed form with :func:`fixedwing.thrust_inverse` (§5.5).
+  thrust is inverted in closed form with :func:`fixedwing.thrust_inverse_k` (§5.5).
 
 The model terms at the current state (air data, moment at zero deflection, F0_x^w and
-its derivative by the surfaces, T_p(Va, 0)) come from one pass of
-:func:`fixedwing.control_terms`, which runs the kernel of :func:`fixedwing.step`; the
-aerodynamic model exists only there.
+its derivative by the surfaces, T_p(Va, 0)) come from :func:`fixedwing.control_terms_k`,
+which uses the equations of :func:`fixedwing.forces_moments_k`; the aerodynamic model
+exists only there.
 
 Frames (PHYSICS.md §1): n = NED, b = body, w = wind, d = desired. ``q_ab`` rotates
 b-vectors into a (``quat_to_matrix(q_ab) == R_b_a``); ``w_ab_c`` is the rate of b
-relative to a, expressed in c. Arrays are batched over the first axis (n aircraft);
-internally the hot path works on component-major ``(k, n)`` arrays so that each numpy
-call handles all aircraft and reductions run over short leading axes.
+relative to a, expressed in c.
 
-All elementwise arithmetic is per aircraft (no BLAS, no reductions across aircraft), so
-a batch of aircraft gives bitwise the same commands as single runs.
+The whole law for one aircraft is the compiled kernel :func:`autopilot_step_k`, which
+reads :class:`AutopilotParams` (airframe and gains) and reads and writes one row ``i``
+of the :class:`AutopilotState` arrays (first axis = aircraft). :class:`Autopilot` is
+the batched public API over a compiled loop of it; its ``params`` and ``state`` are
+what a compiled driver passes to the kernel directly. Every aircraft sees the same
+operations whatever n is, so a batch gives bitwise the same commands as single runs.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from uav_subsume_env.dynamics import fixedwing as fw
-from uav_subsume_env.dynamics.airframe import AEROSONDE_50, Airframe
-from uav_subsume_env.rotations import quat_from_euler, quat_to_matrix  # noqa: F401
+from uav_subsume_env.dynamics.airframe import AEROSONDE_50, Airframe, AirframeParams
+from uav_subsume_env.dynamics.fixedwing import (
+    control_terms_k,
+    forces_moments_k,
+    q_bw_k,
+    thrust_inverse_k,
+)
+from uav_subsume_env.rotations import (
+    cross_k,
+    quat_conjugate_k,
+    quat_from_euler,
+    quat_multiply_k,
+    quat_rotate_inverse_k,
+    quat_rotate_k,
+    quat_to_matrix,  # noqa: F401  (used by the doctest below)
+    update_error_sign_k,
+)
 
 __all__ = [
     "AutopilotGains",
+    "AutopilotParams",
+    "AutopilotState",
+    "autopilot_params",
+    "autopilot_state",
+    "autopilot_step_k",
     "Autopilot",
     "coordinated_reference",
     "coordinated_rate",
@@ -52,87 +75,6 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
-
-# --- component-major kernels on (k, n) arrays ---------------------------------------
-# Hamilton product q1 (x) q2 from the outer product P[i, j] = q1_i q2_j (flat 4 i + j):
-# each output component is a signed sum of four entries of P.
-_QM_IDX = np.array([0, 5, 10, 15, 1, 4, 11, 14, 2, 7, 8, 13, 3, 6, 9, 12])
-_QM_SGN = np.array([1, -1, -1, -1, 1, 1, 1, -1, 1, -1, 1, 1, 1, 1, -1, 1.0])
-# conj(q1) (x) q2: rows i = 1..3 of P change sign.
-_QCM_SGN = _QM_SGN * np.where(_QM_IDX >= 4, -1.0, 1.0)
-_QM_SGN = _QM_SGN[:, None]
-_QCM_SGN = _QCM_SGN[:, None]
-# Rotation matrix R(q) = I + 2 eta S(eps) + 2 S(eps)^2 written homogeneously in q q^T,
-# each entry a signed sum of four entries of P = q q^T (valid for unit q):
-#   R00 = ww + xx - yy - zz,  R01 = xy + yx - wz - zw,  ...
-_w, _x, _y, _z = 0, 1, 2, 3
-
-
-def _p(i: int, j: int) -> int:
-    return 4 * i + j
-
-
-_R_TERMS = [
-    # row 0
-    [(_w, _w, 1), (_x, _x, 1), (_y, _y, -1), (_z, _z, -1)],
-    [(_x, _y, 1), (_y, _x, 1), (_w, _z, -1), (_z, _w, -1)],
-    [(_x, _z, 1), (_z, _x, 1), (_w, _y, 1), (_y, _w, 1)],
-    # row 1
-    [(_x, _y, 1), (_y, _x, 1), (_w, _z, 1), (_z, _w, 1)],
-    [(_w, _w, 1), (_x, _x, -1), (_y, _y, 1), (_z, _z, -1)],
-    [(_y, _z, 1), (_z, _y, 1), (_w, _x, -1), (_x, _w, -1)],
-    # row 2
-    [(_x, _z, 1), (_z, _x, 1), (_w, _y, -1), (_y, _w, -1)],
-    [(_y, _z, 1), (_z, _y, 1), (_w, _x, 1), (_x, _w, 1)],
-    [(_w, _w, 1), (_x, _x, -1), (_y, _y, -1), (_z, _z, 1)],
-]
-_R_IDX = np.array([_p(i, j) for entry in _R_TERMS for (i, j, _) in entry])
-_R_SGN = np.array([float(s) for entry in _R_TERMS for (_, _, s) in entry])[:, None]
-_CROSS_A = np.array([1, 2, 0])
-_CROSS_B = np.array([2, 0, 1])
-
-
-def _qmul(q1: FloatArray, q2: FloatArray, sgn: FloatArray = _QM_SGN) -> FloatArray:
-    """Hamilton product of (4, n) quaternions (``sgn=_QCM_SGN``: conj(q1) (x) q2)."""
-    n = q1.shape[-1]
-    P = (q1[:, None, :] * q2[None, :, :]).reshape(16, n)
-    return (P[_QM_IDX] * sgn).reshape(4, 4, n).sum(axis=1)
-
-
-def _qmat(q: FloatArray) -> FloatArray:
-    """(3, 3, n) rotation matrix of (4, n) unit quaternions: ``q_ab -> R_b_a``."""
-    n = q.shape[-1]
-    P = (q[:, None, :] * q[None, :, :]).reshape(16, n)
-    return (P[_R_IDX] * _R_SGN).reshape(3, 3, 4, n).sum(axis=2)
-
-
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Cross product of (3, ...) arrays along the first axis."""
-    return a[_CROSS_A] * b[_CROSS_B] - a[_CROSS_B] * b[_CROSS_A]
-
-
-def _mv(R: FloatArray, v: FloatArray) -> FloatArray:
-    """``R v`` for (3, 3, n) R and (3, n) v."""
-    return (R * v[None, :, :]).sum(axis=1)
-
-
-def _mtv(R: FloatArray, v: FloatArray) -> FloatArray:
-    """``R^T v`` for (3, 3, n) R and (3, n) v."""
-    return (R * v[:, None, :]).sum(axis=0)
-
-
-# rows of the autopilot in its workspace (after fixedwing.control_terms' 16 rows)
-_AP_LAYOUT: dict[str, int] = {}
-_AP_ROWS = 0
-for _name, _k in (
-    ("ha", 2), ("cs", 4), ("pbw", 4), ("o16", 16), ("qnw", 4), ("qdw", 4),
-    ("rwd", 9), ("rwb", 9), ("wnw", 6), ("wnww", 3), ("werr", 3), ("a4", 4),
-    ("s", 3), ("wdw", 3), ("wdb", 3), ("dqs", 3), ("draw", 3), ("ls", 1), ("tt", 4),
-):  # fmt: skip
-    _AP_LAYOUT[_name] = _AP_ROWS
-    _AP_ROWS += _k
-_HALF = np.array(0.5)
-_ONE = np.array(1.0)
 
 
 # --- gains ---------------------------------------------------------------------------
@@ -187,15 +129,382 @@ class AutopilotGains:
         return np.broadcast_to(np.asarray(self.K, dtype=np.float64), (3,)).copy()
 
 
-# --- the autopilot --------------------------------------------------------------------
+# --- compiled parameters and state ----------------------------------------------------
+
+
+class AutopilotParams(NamedTuple):
+    """Airframe and gains as :func:`autopilot_step_k` reads them (from the gains).
+
+    Attributes:
+        af: :class:`~uav_subsume_env.dynamics.airframe.AirframeParams`.
+        lam, K, delta_h, k_V, k_I, k_s, phi, exact_wind_rate, scale_lateral, cos_min,
+            Va_min: :class:`AutopilotGains` (``K`` as a 3-tuple per w-axis).
+        m_k_V, m_k_I: ``mass k_V`` [kg/s], ``mass k_I`` [kg/s^2].
+        alloc_e_m: ``1 / (c C_m_delta_e)``: ``qS delta_e = alloc_e_m (m - m0)``.
+        alloc_a_l, alloc_a_n, alloc_r_l, alloc_r_n: inverse of the 2x2 roll/yaw block
+            ``b [[C_ell_delta_a, C_ell_delta_r], [C_n_delta_a, C_n_delta_r]]``:
+            ``qS delta_a = alloc_a_l (l - l0) + alloc_a_n (n - n0)``, the same for
+            delta_r (PHYSICS §5.3).
+    """
+
+    af: AirframeParams
+    lam: float
+    K: tuple[float, float, float]
+    delta_h: float
+    k_V: float
+    k_I: float
+    k_s: float
+    phi: float
+    exact_wind_rate: bool
+    scale_lateral: bool
+    cos_min: float
+    Va_min: float
+    m_k_V: float
+    m_k_I: float
+    alloc_e_m: float
+    alloc_a_l: float
+    alloc_a_n: float
+    alloc_r_l: float
+    alloc_r_n: float
+
+
+def autopilot_params(af: Airframe, gains: AutopilotGains) -> AutopilotParams:
+    """:class:`AutopilotParams` of an airframe and gains."""
+    p = af.params
+    K = tuple(float(k) for k in gains.K_vec)
+    # roll/yaw block of the moment per radian of [delta_a, delta_r] (PHYSICS §5.3)
+    B_la, B_lr = p.b * p.C_ell_delta_a, p.b * p.C_ell_delta_r
+    B_na, B_nr = p.b * p.C_n_delta_a, p.b * p.C_n_delta_r
+    det = B_la * B_nr - B_lr * B_na
+    return AutopilotParams(
+        af=p,
+        lam=float(gains.lam),
+        K=K,
+        delta_h=float(gains.delta_h),
+        k_V=float(gains.k_V),
+        k_I=float(gains.k_I),
+        k_s=float(gains.k_s),
+        phi=float(gains.phi),
+        exact_wind_rate=bool(gains.exact_wind_rate),
+        scale_lateral=bool(gains.scale_lateral),
+        cos_min=float(gains.cos_min),
+        Va_min=float(gains.Va_min),
+        m_k_V=p.mass * gains.k_V,
+        m_k_I=p.mass * gains.k_I,
+        alloc_e_m=1.0 / (p.c * p.C_m_delta_e),
+        alloc_a_l=B_nr / det,
+        alloc_a_n=-B_lr / det,
+        alloc_r_l=-B_na / det,
+        alloc_r_n=B_la / det,
+    )
+
+
+class AutopilotState(NamedTuple):
+    """What the autopilot keeps between calls, and its diagnostics (first axis n).
+
+    Held state:
+
+    ======================  ========  ================================================
+    field                   shape     meaning
+    ======================  ========  ================================================
+    ``sigma``               (n,)      sign in use (+1: e_q+, -1: e_q-) (§5.1)
+    ``fresh``               (n,)      bool: sigma is set from eta~ on the next call
+    ``I_V``                 (n,)      airspeed integrator [m s]
+    ``delta_t_prev``        (n,)      last throttle (propeller torque, anti-windup)
+    ``delta_prev``          (n, 4)    last command (for ``exact_wind_rate``)
+    ``sat``                 (n,)      +1: delta_t at 1, -1: at 0, else 0
+    ======================  ========  ================================================
+
+    Diagnostics of the last call:
+
+    ======================  ========  ================================================
+    ``eta``                 (n,)      eta~ of q_dw
+    ``e_q``                 (n, 4)    ``[1 - sigma eta~, eps~]`` (§5.1)
+    ``Va``, ``Va_err``      (n,)      airspeed and V~ = Va - Vd [m/s]
+    ``T_req``               (n,)      thrust asked of the propeller [N]
+    ``s``                   (n, 3)    sliding surface, w-frame [rad/s]
+    ``w_dw_w``              (n, 3)    w~, rate error in w [rad/s]
+    ``w_dot_cmd_b``         (n, 3)    commanded body angular acceleration [rad/s^2]
+    ``tau_cmd``             (n, 3)    commanded body moment [N m]
+    ``delta_cmd``           (n, 4)    command before surface saturation
+    ``saturated``           (n, 4)    bool, channel limited (delta_t: at 0 or 1)
+    ``vr_b``                (n, 3)    air-relative velocity in b [m/s]
+    ``q_bw``, ``q_nw``      (n, 4)    wind-frame attitude relative to b and n
+    ``w_nw_w``              (n, 3)    wind-frame rate ``R_b_w w_nb_b (+ w_bw_w)``
+    ``w_nd_w``              (n, 3)    ``R_d_w w_nd_d`` [rad/s]
+    ``w_nd_w_dot``          (n, 3)    ``R_d_w w_nd_d_dot`` [rad/s^2]
+    ``f_b``, ``tau_b``      (n, 3)    force and moment of ``delta_prev``
+                                      (``exact_wind_rate`` only)
+    ======================  ========  ================================================
+    """
+
+    sigma: FloatArray
+    fresh: BoolArray
+    I_V: FloatArray
+    delta_t_prev: FloatArray
+    delta_prev: FloatArray
+    sat: FloatArray
+    eta: FloatArray
+    e_q: FloatArray
+    Va: FloatArray
+    Va_err: FloatArray
+    T_req: FloatArray
+    s: FloatArray
+    w_dw_w: FloatArray
+    w_dot_cmd_b: FloatArray
+    tau_cmd: FloatArray
+    delta_cmd: FloatArray
+    saturated: BoolArray
+    vr_b: FloatArray
+    q_bw: FloatArray
+    q_nw: FloatArray
+    w_nw_w: FloatArray
+    w_nd_w: FloatArray
+    w_nd_w_dot: FloatArray
+    f_b: FloatArray
+    tau_b: FloatArray
+
+
+def autopilot_state(n: int, delta_t: float = 0.5) -> AutopilotState:
+    """A fresh :class:`AutopilotState` for n aircraft (as after ``reset``)."""
+
+    def z1():
+        return np.zeros(n)
+
+    def z3():
+        return np.zeros((n, 3))
+
+    def z4():
+        return np.zeros((n, 4))
+
+    delta_prev = z4()
+    delta_prev[:, 3] = delta_t
+    delta_cmd = z4()
+    delta_cmd[:, 3] = delta_t
+    return AutopilotState(
+        sigma=np.ones(n),
+        fresh=np.ones(n, dtype=np.bool_),
+        I_V=z1(),
+        delta_t_prev=np.full(n, float(delta_t)),
+        delta_prev=delta_prev,
+        sat=z1(),
+        eta=np.ones(n),
+        e_q=z4(),
+        Va=z1(),
+        Va_err=z1(),
+        T_req=z1(),
+        s=z3(),
+        w_dw_w=z3(),
+        w_dot_cmd_b=z3(),
+        tau_cmd=z3(),
+        delta_cmd=delta_cmd,
+        saturated=np.zeros((n, 4), dtype=np.bool_),
+        vr_b=z3(),
+        q_bw=z4(),
+        q_nw=z4(),
+        w_nw_w=z3(),
+        w_nd_w=z3(),
+        w_nd_w_dot=z3(),
+        f_b=z3(),
+        tau_b=z3(),
+    )
+
+
+# --- the per-aircraft law -------------------------------------------------------------
+
+
+@njit(cache=True)
+def autopilot_step_k(
+    ap, st, i, x, wind_n, q_nd, w_nd_d, w_nd_d_dot, Vd, Vd_dot, dt, delta
+):
+    """Control command of aircraft i for one step (PHYSICS §5.1-5.5).
+
+    Args:
+        ap: :class:`AutopilotParams`.
+        st: :class:`AutopilotState`; row i is read and updated.
+        i: aircraft index into st.
+        x: (13,) state ``[p_n, v_b, q_nb, w_nb_b]``.
+        wind_n: (3,) total wind (mean + gust) in NED [m/s].
+        q_nd: (4,) desired attitude (rotates d into n), sign-continuous in time.
+        w_nd_d: (3,) desired rate of d relative to n, in d [rad/s].
+        w_nd_d_dot: (3,) its time derivative, in d [rad/s^2].
+        Vd, Vd_dot: desired airspeed [m/s] and its rate [m/s^2].
+        dt: control period [s] (integrator step).
+        delta: (4,) output ``[delta_e, delta_a, delta_r, delta_t]``: surfaces within
+            ``+-delta_max``, throttle in [0, 1].
+    """
+    af = ap.af
+    w_nb_b = x[10:13]
+    # --- model terms at the current state (fixedwing; §5.3, §5.5) -------------------
+    ct = control_terms_k(af, x, wind_n, st.delta_t_prev[i], ap.Va_min, st.vr_b[i])
+
+    # --- wind frame (§1.3): q_nw = q_nb (x) q_bw -------------------------------------
+    q_bw, q_nw = st.q_bw[i], st.q_nw[i]
+    q_bw_k(ct.alpha, ct.beta, q_bw)
+    quat_multiply_k(x[6:10], q_bw, q_nw)
+
+    # --- attitude error q_dw = q_nd* (x) q_nw and the hysteretic sign (§5.1) ---------
+    q_dw = st.e_q[i]  # holds q_dw; its scalar part becomes 1 - sigma eta~ at the end
+    quat_conjugate_k(q_nd, q_dw)
+    quat_multiply_k(q_dw, q_nw, q_dw)
+    eta = q_dw[0]
+    sigma = st.sigma[i]
+    if st.fresh[i]:
+        sigma = 1.0 if eta >= 0.0 else -1.0
+        st.fresh[i] = False
+    sigma = update_error_sign_k(eta, sigma, ap.delta_h)
+
+    # --- rates in the wind frame ------------------------------------------------------
+    w_nd_w, w_nd_w_dot, w_nw_w = st.w_nd_w[i], st.w_nd_w_dot[i], st.w_nw_w[i]
+    quat_rotate_inverse_k(q_dw, w_nd_d, w_nd_w)  # R_d_w w_nd_d
+    quat_rotate_inverse_k(q_dw, w_nd_d_dot, w_nd_w_dot)
+    quat_rotate_inverse_k(q_bw, w_nb_b, w_nw_w)  # R_b_w w_nb_b
+    w_bw_0, w_bw_1, w_bw_2 = 0.0, 0.0, 0.0
+    if ap.exact_wind_rate:
+        w_bw_0, w_bw_1, w_bw_2 = _wind_frame_rate(ap, st, i, x, ct)
+        w_nw_w[0] += w_bw_0
+        w_nw_w[1] += w_bw_1
+        w_nw_w[2] += w_bw_2
+
+    # --- sliding surface and torque law (§5.2) ----------------------------------------
+    w_err, s = st.w_dw_w[i], st.s[i]  # w~ = w_nw_w - w_nd_w, s = w~ + lam sigma eps~
+    ls = sigma * ap.lam
+    a_0, a_1, a_2, a_3 = q_dw[0] * ls, q_dw[1] * ls, q_dw[2] * ls, q_dw[3] * ls
+    for j in range(3):
+        w_err[j] = w_nw_w[j] - w_nd_w[j]
+    s[0], s[1], s[2] = w_err[0] + a_1, w_err[1] + a_2, w_err[2] + a_3
+    # w_dot_w = w_nd_w_dot - w~ x w_nd_w - lam sigma eps~_dot - K s, with
+    # lam sigma eps~_dot = 0.5 (a_0 w~ + a_eps x w~), a = lam sigma q_dw
+    a_eps = (a_1, a_2, a_3)
+    w_dot = st.w_dot_cmd_b[i]  # w_dot_cmd_w first, rotated into b below
+    for j in range(3):
+        j1, j2 = (j + 1) % 3, (j + 2) % 3
+        w_dot[j] = (
+            w_nd_w_dot[j]
+            - w_err[j1] * w_nd_w[j2]
+            + w_err[j2] * w_nd_w[j1]
+            - 0.5 * (a_0 * w_err[j])
+            - 0.5 * (a_eps[j1] * w_err[j2])
+            + 0.5 * (a_eps[j2] * w_err[j1])
+            - ap.K[j] * s[j]
+        )
+    if ap.k_s > 0.0:  # boundary-layer robust term -k_s sat(s / phi)
+        for j in range(3):
+            w_dot[j] -= ap.k_s * min(max(s[j] / ap.phi, -1.0), 1.0)
+    if ap.exact_wind_rate:
+        # w_nw = R_b_w w_nb + w_bw => R_b_w w_nb_dot = w_nw_dot + w_bw x R_b_w w_nb
+        # (w_bw_dot neglected)
+        r_0, r_1, r_2 = w_nw_w[0] - w_bw_0, w_nw_w[1] - w_bw_1, w_nw_w[2] - w_bw_2
+        w_dot[0] += w_bw_1 * r_2 - w_bw_2 * r_1
+        w_dot[1] += w_bw_2 * r_0 - w_bw_0 * r_2
+        w_dot[2] += w_bw_0 * r_1 - w_bw_1 * r_0
+    quat_rotate_k(q_bw, w_dot, w_dot)  # w_dot_cmd_b = R_w_b w_dot_cmd_w
+
+    # tau_cmd = J w_dot_cmd_b + w x J w (inverts J w_dot = -w x J w + tau)
+    tau = st.tau_cmd[i]
+    p, q, r = w_nb_b[0], w_nb_b[1], w_nb_b[2]
+    tau[0], tau[1], tau[2] = af.Jx * p - af.Jxz * r, af.Jy * q, af.Jz * r - af.Jxz * p
+    cross_k(w_nb_b, tau, tau)
+    tau[0] += af.Jx * w_dot[0] - af.Jxz * w_dot[2]
+    tau[1] += af.Jy * w_dot[1]
+    tau[2] += af.Jz * w_dot[2] - af.Jxz * w_dot[0]
+
+    # --- moment allocation (§5.3): B [de, da, dr] = tau_cmd - tau0 -------------------
+    d_l, d_m, d_n = tau[0] - ct.tau0_l, tau[1] - ct.tau0_m, tau[2] - ct.tau0_n
+    de_raw = ap.alloc_e_m * d_m / ct.qS
+    da_raw = (ap.alloc_a_l * d_l + ap.alloc_a_n * d_n) / ct.qS
+    dr_raw = (ap.alloc_r_l * d_l + ap.alloc_r_n * d_n) / ct.qS
+    d_max = af.delta_max
+    de = min(max(de_raw, -d_max), d_max)
+    if ap.scale_lateral:  # keep the delta_a : delta_r ratio
+        scale = d_max / max(max(abs(da_raw), abs(dr_raw)), d_max)
+        da, dr = da_raw * scale, dr_raw * scale
+    else:
+        da, dr = min(max(da_raw, -d_max), d_max), min(max(dr_raw, -d_max), d_max)
+
+    # --- airspeed and throttle (§5.5) -------------------------------------------------
+    Va_err = ct.Va - Vd
+    I_V = st.I_V[i]
+    # anti-windup: freeze I_V while delta_t sits at a limit and V~ pushes further in
+    if not st.sat[i] * Va_err < 0.0:
+        I_V = Va_err * dt + I_V
+    # F_x^w without thrust at the new surfaces, and the thrust asked for
+    F0 = ct.F0 + ct.dF_e * de + ct.dF_a * da + ct.dF_r * dr
+    T_req = (Va_err * -ap.m_k_V - ap.m_k_I * I_V + af.mass * Vd_dot - F0) / max(
+        ct.cacb, ap.cos_min
+    )
+    dt_cmd = thrust_inverse_k(af, ct.Va, ct.Va2, T_req, ct.T0)
+    sat = 1.0 if dt_cmd >= 1.0 else (-1.0 if dt_cmd <= 0.0 else 0.0)
+
+    # --- command, state and diagnostics -----------------------------------------------
+    delta[0], delta[1], delta[2], delta[3] = de, da, dr, dt_cmd
+    st.sigma[i] = sigma
+    st.I_V[i] = I_V
+    st.delta_t_prev[i] = dt_cmd
+    st.sat[i] = sat
+    st.eta[i] = eta
+    q_dw[0] = 1.0 - sigma * eta  # e_q
+    st.Va[i] = ct.Va
+    st.Va_err[i] = Va_err
+    st.T_req[i] = T_req
+    raw = (de_raw, da_raw, dr_raw)
+    for j in range(4):
+        st.delta_prev[i, j] = delta[j]
+    for j in range(3):
+        st.delta_cmd[i, j] = raw[j]
+        st.saturated[i, j] = raw[j] != delta[j]
+    st.delta_cmd[i, 3] = dt_cmd
+    st.saturated[i, 3] = sat != 0.0
+
+
+@njit(cache=True)
+def _wind_frame_rate(ap, st, i, x, ct):
+    """``w_bw_w = [-alpha_dot sin(beta), -alpha_dot cos(beta), beta_dot]`` (§1.3).
+
+    From ``vr_b_dot = f_b / m - w_nb_b x vr_b`` (wind rate neglected) with the force of
+    the previous command.
+    """
+    af = ap.af
+    vr_b, f_b = st.vr_b[i], st.f_b[i]
+    forces_moments_k(af, x, st.delta_prev[i], vr_b, f_b, st.tau_b[i])
+    u, v, w = vr_b[0], vr_b[1], vr_b[2]
+    p, q, r = x[10], x[11], x[12]
+    u_dot = f_b[0] / af.mass - (q * w - r * v)
+    v_dot = f_b[1] / af.mass - (r * u - p * w)
+    w_dot = f_b[2] / af.mass - (p * v - q * u)
+    Va_s, beta = ct.Va_s, ct.beta
+    alpha_dot = (u * w_dot - w * u_dot) / max(u * u + w * w, ap.Va_min * ap.Va_min)
+    Va_dot = (u * u_dot + v * v_dot + w * w_dot) / Va_s
+    cb = max(math.cos(beta), 1e-3)
+    beta_dot = (v_dot * Va_s - v * Va_dot) / (Va_s * Va_s * cb)
+    return -alpha_dot * math.sin(beta), -alpha_dot * math.cos(beta), beta_dot
+
+
+@njit(cache=True)
+def _autopilot_loop(ap, st, x, wind_n, q_nd, w_nd_d, w_nd_d_dot, Vd, Vd_dot, dt, delta):
+    for i in range(x.shape[0]):
+        autopilot_step_k(
+            ap, st, i, x[i], wind_n[i], q_nd[i], w_nd_d[i], w_nd_d_dot[i], Vd[i],
+            Vd_dot[i], dt, delta[i],
+        )  # fmt: skip
+
+
+# --- the batched autopilot ------------------------------------------------------------
+
+
+def _vec(a: ArrayLike, n: int) -> FloatArray:
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (n,)))
 
 
 class Autopilot:
     """Batched sliding-mode attitude and airspeed autopilot for n aircraft.
 
-    State held between calls: the hysteretic sign ``sigma`` (n,), the airspeed
-    integrator ``I_V`` (n,) [m s], the previous throttle (for the propeller torque in
-    the allocation and for anti-windup). Diagnostics of the last call are attributes:
+    One compiled loop of :func:`autopilot_step_k` over the aircraft. ``params``
+    (:class:`AutopilotParams`) and ``state`` (:class:`AutopilotState`, updated in
+    place) are what a compiled driver passes to the kernel directly. State held
+    between calls: the hysteretic sign ``sigma`` (n,), the airspeed integrator ``I_V``
+    (n,) [m s], the previous throttle (for the propeller torque in the allocation and
+    for anti-windup). Diagnostics of the last call are properties (copies):
 
     ======================  ========  ================================================
     attribute               shape     meaning
@@ -230,151 +539,8 @@ class Autopilot:
         self.af = af
         self.n = n = int(n)
         self.gains = g = AutopilotGains() if gains is None else gains
-        self._lam = float(g.lam)
-        self._K = g.K_vec[:, None]  # (3, 1)
-        self._J = af.J[:, :, None]  # (3, 3, 1)
-        self._mass = float(af.mass)
-        self._dmax = float(af.delta_max)
-        self.sigma = np.ones(n)
-        self.I_V = np.zeros(n)
-        self.delta_t_prev = np.full(n, 0.5)
-        self.delta_prev = np.zeros((n, 4))
-        self.delta_prev[:, 3] = 0.5
-        self._fresh = np.ones(n, dtype=bool)
-        self._any_fresh = True
-        self._sat = np.zeros(n)  # +1: delta_t at 1, -1: at 0, else 0
-        self.Va_err = np.zeros(n)
-        self.T_req = np.zeros(n)
-        self._state_keys = (*self.__dict__, "_state_keys")
-        self._build(n)
-
-    def __getstate__(self) -> dict:
-        """Pickle the controller state; workspace views are rebuilt on load."""
-        state = {k: self.__dict__[k] for k in self._state_keys}
-        state["_WS"] = self._w.WS.copy()
-        return state
-
-    def __setstate__(self, state: dict) -> None:
-        """Restore from :meth:`__getstate__`: rebuild the workspace, copy its rows."""
-        WS = state.pop("_WS")
-        self.__dict__.update(state)
-        self._build(self.n)
-        self._w.WS[...] = WS
-
-    def _build(self, n: int) -> None:
-        """Workspace rows (shared with fixedwing.control_terms) and gather tables."""
-        w = self._w = fw.control_workspace(self.af, n, self.gains.Va_min, _AP_ROWS)
-        WS = w.WS
-        base = w.r_user + 16
-        R = {k: base + r for k, r in _AP_LAYOUT.items()}
-        self._R = R
-
-        def v(name: str, k: int) -> FloatArray:
-            return WS[R[name] : R[name] + k]
-
-        self._ha, self._cs, self._pbw = v("ha", 2), v("cs", 4), v("pbw", 4)
-        self._pbw3 = self._pbw.reshape(2, 2, n)
-        self._o16 = v("o16", 16)
-        self._o44 = self._o16.reshape(4, 4, n)
-        self._qnw, self._qdw = v("qnw", 4), v("qdw", 4)
-        self._qdw[0] = 1.0  # eta~ = 1 before the first call
-        self._rwd, self._rwb = v("rwd", 9), v("rwb", 9)
-        self._rwd3, self._rwb3 = self._rwd.reshape(3, 3, n), self._rwb.reshape(3, 3, n)
-        self._wnw = v("wnw", 6)  # [w_nd_w, w_nd_w_dot]
-        self._wnww, self._werr, self._a4 = v("wnww", 3), v("werr", 3), v("a4", 4)
-        self._sv, self._wdw, self._wdb = v("s", 3), v("wdw", 3), v("wdb", 3)
-        self._dqs, self._draw = v("dqs", 3), v("draw", 3)
-        self._ls, self._tt = WS[R["ls"]], v("tt", 4)
-        self._G16 = np.empty((16, n))
-        self._G36 = np.empty((36, n))
-        self._PR3 = np.empty((3, 3, n))
-        self._GL = np.empty((21, n))
-        self._GR = np.empty((21, n))
-        self._F4 = np.empty((4, n))
-        # gather tables: q_nb (x) q_bw with q_bw = sgn * pbw[perm] (see __call__)
-        perm, sg = np.array([0, 3, 2, 1]), np.array([1.0, -1.0, -1.0, 1.0])
-        i, j = _QM_IDX // 4, _QM_IDX % 4
-        o16 = R["o16"]
-        self._i_qnw = (o16 + 4 * i + perm[j]).astype(np.intp)
-        self._c_qnw = (_QM_SGN[:, 0] * sg[j])[:, None]
-        self._i_qdw = (o16 + _QM_IDX).astype(np.intp)
-        self._i_rwd = (o16 + _R_IDX).astype(np.intp)
-        i, j = _R_IDX // 4, _R_IDX % 4
-        self._i_rwb = (o16 + 4 * perm[i] + perm[j]).astype(np.intp)
-        self._c_rwb = (_R_SGN[:, 0] * sg[i] * sg[j])[:, None]
-        self._lay_wdot = self._layer_wdot()
-        self._lay_dqs = self._layer_dqs()
-
-    def _pad(self, rows: list[list[tuple[int, int, float]]], k: int):
-        one = self._w.r_one
-        rows = [r + [(one, one, 0.0)] * (k - len(r)) for r in rows]
-        L = np.array([t[0] for r in rows for t in r], dtype=np.intp)
-        Rr = np.array([t[1] for r in rows for t in r], dtype=np.intp)
-        C = np.array([t[2] for r in rows for t in r])[:, None]
-        return L, Rr, C, k
-
-    def _layer_wdot(self):
-        """w_dot_w = w_nd_w_dot - w~ x w_nd_w - ls eps_dot - K s (PHYSICS §5.2) as
-        signed products, ``ls eps_dot = 0.5 (a4_0 w~ + a4_eps x w~)``, a4 = ls q_dw."""
-        R, one = self._R, self._w.r_one
-        we, wn, a4, s = R["werr"], R["wnw"], R["a4"], R["s"]
-        K = self._K[:, 0]
-        rows = []
-        for i in range(3):
-            j, k = (i + 1) % 3, (i + 2) % 3
-            rows.append([
-                (wn + 3 + i, one, 1.0),
-                (we + j, wn + k, -1.0), (we + k, wn + j, 1.0),
-                (a4, we + i, -0.5),
-                (a4 + 1 + j, we + k, -0.5), (a4 + 1 + k, we + j, 0.5),
-                (s + i, one, -float(K[i])),
-            ])  # fmt: skip
-        return self._pad(rows, 7)
-
-    def _layer_dqs(self):
-        """qS [de, da, dr] = inv_alloc (J w_dot_b + w x J w - tau0) (§5.2-5.3)."""
-        R, w = self._R, self._w
-        c = w.c
-        J = self.af.J
-        wdb, xw, one = R["wdb"], w.r_x[0] + 10, w.r_one
-        tau0 = w.r_user + 2
-        eps = np.zeros((3, 3, 3))
-        eps[0, 1, 2] = eps[1, 2, 0] = eps[2, 0, 1] = 1.0
-        eps[0, 2, 1] = eps[2, 1, 0] = eps[1, 0, 2] = -1.0
-        rows = []
-        for o in range(3):
-            terms: dict[tuple[int, int], float] = {}
-
-            def add(key, val, terms=terms):
-                terms[key] = terms.get(key, 0.0) + val
-
-            for i in range(3):
-                a = c.inv_alloc[o, i]
-                if a == 0.0:
-                    continue
-                for j in range(3):
-                    add((wdb + j, one), a * J[i, j])
-                for j in range(3):
-                    for k in range(3):
-                        for m in range(3):
-                            e = eps[i, j, k] * J[k, m]
-                            if e != 0.0:
-                                jj, mm = min(j, m), max(j, m)
-                                add((xw + jj, xw + mm), a * e)
-                add((tau0 + i, one), -a)
-            rows.append([(k[0], k[1], v) for k, v in terms.items() if v != 0.0])
-        return self._pad(rows, max(len(r) for r in rows))
-
-    def _bilinear(self, lay, out: FloatArray) -> None:
-        L, Rr, C, k = lay
-        m = L.shape[0]
-        GL, GR = self._GL[:m], self._GR[:m]
-        WS = self._w.WS
-        np.take(WS, L, 0, GL, "clip")
-        np.take(WS, Rr, 0, GR, "clip")
-        np.multiply(GL, GR, out=GL)
-        np.multiply(GL, C, out=GL)
-        np.add.reduce(GL.reshape(-1, k, self.n), 1, None, out)
+        self.params = autopilot_params(af, g)
+        self.state = autopilot_state(n)
 
     def reset(self, mask: ArrayLike | None = None, delta_t: ArrayLike = 0.5) -> None:
         """Reset the sign (re-initialised from eta~ on the next call), the integrator
@@ -389,14 +555,19 @@ class Autopilot:
         if m.shape != (self.n,):
             raise ValueError(f"mask has shape {m.shape}, expected ({self.n},)")
         dt_ = np.broadcast_to(np.asarray(delta_t, dtype=np.float64), (self.n,))
-        self._fresh = self._fresh | m
-        self._any_fresh = bool(self._fresh.any())
-        self.sigma = np.where(m, 1.0, self.sigma)
-        self.I_V = np.where(m, 0.0, self.I_V)
-        self.delta_t_prev = np.where(m, np.clip(dt_, 0.0, 1.0), self.delta_t_prev)
-        self.delta_prev = np.where(m[:, None], 0.0, self.delta_prev)
-        self.delta_prev[:, 3] = self.delta_t_prev
-        self._sat = np.where(m, 0.0, self._sat)
+        st = self.state
+        st.fresh[m] = True
+        st.sigma[m] = 1.0
+        st.I_V[m] = 0.0
+        st.delta_t_prev[m] = np.clip(dt_[m], 0.0, 1.0)
+        st.delta_prev[m] = 0.0
+        st.delta_prev[:, 3] = st.delta_t_prev
+        st.sat[m] = 0.0
+        # diagnostics that read the reset state
+        st.e_q[m, 0] = 1.0 - st.eta[m]
+        st.delta_cmd[:, 3] = st.delta_t_prev
+        st.saturated[m, 0:3] = st.delta_cmd[m, 0:3] != 0.0
+        st.saturated[m, 3] = False
 
     def __call__(
         self,
@@ -426,231 +597,110 @@ class Autopilot:
             (n, 4) ``[delta_e, delta_a, delta_r, delta_t]`` [rad, rad, rad, -], surfaces
             within ``+-af.delta_max`` and throttle in [0, 1] (a new array).
         """
-        g, n = self.gains, self.n
-        x = np.asarray(x, dtype=np.float64)
+        n = self.n
+        x = np.ascontiguousarray(x, dtype=np.float64)
         if x.shape != (n, 13):
             raise ValueError(f"x has shape {x.shape}, expected ({n}, 13)")
-        q_nd = np.asarray(q_nd, dtype=np.float64)
+        q_nd = np.ascontiguousarray(q_nd, dtype=np.float64)
         if q_nd.shape != (n, 4):
             raise ValueError(f"q_nd has shape {q_nd.shape}, expected ({n}, 4)")
-        w_nd_d = np.asarray(w_nd_d, dtype=np.float64)
-        w_nd_d_dot = np.asarray(w_nd_d_dot, dtype=np.float64)
+        w_nd_d = np.ascontiguousarray(w_nd_d, dtype=np.float64)
+        w_nd_d_dot = np.ascontiguousarray(w_nd_d_dot, dtype=np.float64)
         if w_nd_d.shape != (n, 3) or w_nd_d_dot.shape != (n, 3):
             raise ValueError(
                 f"w_nd_d, w_nd_d_dot have shapes {w_nd_d.shape}, {w_nd_d_dot.shape}, "
                 f"expected ({n}, 3)"
             )
-        mul, add, take, red = np.multiply, np.add, np.take, np.add.reduce
-        WS = self._w.WS
-
-        # --- model terms at the current state, one pass (fixedwing) -----------------
-        t = fw.control_terms(self._w, x, wind_n, self.delta_t_prev)
-        X = t.X
-        w_nb_b = X[10:13]
-
-        # --- wind frame (PHYSICS §1.3): q_bw from the half angles ------------------
-        # q_bw = [cos a/2, 0, -sin a/2, 0] (x) [cos b/2, 0, 0, sin b/2]
-        #      = [ca cb, -sa sb, -sa cb, ca sb] = sgn * pbw[perm], with
-        # pbw = [ca cb, ca sb, sa cb, sa sb] (ca = cos(a/2), ...); the signs and the
-        # permutation are folded into the gather tables below.
-        cs = self._cs
-        mul(t.ab, _HALF, out=self._ha)
-        np.cos(self._ha, out=cs[0:2])
-        np.sin(self._ha, out=cs[2:4])
-        mul(cs[0::2, None], cs[None, 1::2], out=self._pbw3)
-        G16 = self._G16
-        mul(X[6:10, None], self._pbw[None], out=self._o44)  # q_nb (x) q_bw
-        take(WS, self._i_qnw, 0, G16, "clip")
-        mul(G16, self._c_qnw, out=G16)
-        red(G16.reshape(4, 4, n), 1, None, self._qnw)
-
-        # --- attitude error and the hysteretic sign (§5.1) --------------------------
-        mul(q_nd.T[:, None], self._qnw[None], out=self._o44)  # q_nd* (x) q_nw
-        take(WS, self._i_qdw, 0, G16, "clip")
-        mul(G16, _QCM_SGN, out=G16)
-        qdw = self._qdw
-        red(G16.reshape(4, 4, n), 1, None, qdw)
-        eta = qdw[0]
-        sigma = self.sigma
-        if self._any_fresh:
-            sigma = np.where(self._fresh, np.where(eta >= 0.0, 1.0, -1.0), sigma)
-            self._fresh[:] = False
-            self._any_fresh = False
-        # flip where sigma eta~ < -delta_h: sigma <- sign(sigma (sigma eta~ + delta_h))
-        tt = self._tt[0]
-        mul(sigma, eta, out=tt)
-        add(tt, g.delta_h, out=tt)
-        mul(tt, sigma, out=tt)
-        sigma = np.copysign(_ONE, tt)
-
-        # --- rotations R_w_d (of q_dw) and R_w_b (of q_bw) ---------------------------
-        G36 = self._G36
-        mul(qdw[:, None], qdw[None], out=self._o44)
-        take(WS, self._i_rwd, 0, G36, "clip")
-        mul(G36, _R_SGN, out=G36)
-        red(G36.reshape(9, 4, n), 1, None, self._rwd)
-        mul(self._pbw[:, None], self._pbw[None], out=self._o44)
-        take(WS, self._i_rwb, 0, G36, "clip")
-        mul(G36, self._c_rwb, out=G36)
-        red(G36.reshape(9, 4, n), 1, None, self._rwb)
-        PR3, wnw = self._PR3, self._wnw
-        mul(self._rwd3, w_nd_d.T[:, None], out=PR3)  # R_d^w w_nd_d
-        red(PR3, 0, None, wnw[0:3])
-        mul(self._rwd3, w_nd_d_dot.T[:, None], out=PR3)
-        red(PR3, 0, None, wnw[3:6])
-        mul(self._rwb3, w_nb_b[:, None], out=PR3)  # R_b^w w_nb_b
-        red(PR3, 0, None, self._wnww)
-        if g.exact_wind_rate:
-            w_bw_w = self._wind_frame_rate(x, wind_n, t)
-            add(self._wnww, w_bw_w, out=self._wnww)
-
-        # --- sliding surface and torque law (§5.2) ----------------------------------
-        werr, a4, s = self._werr, self._a4, self._sv
-        np.subtract(self._wnww, wnw[0:3], out=werr)  # w~ = w_dw^w
-        mul(sigma, self._lam, out=self._ls)
-        mul(qdw, self._ls, out=a4)
-        add(werr, a4[1:4], out=s)
-        wdw = self._wdw
-        self._bilinear(self._lay_wdot, wdw)
-        if g.k_s > 0.0:
-            wdw -= g.k_s * np.clip(s / g.phi, -1.0, 1.0)
-        if g.exact_wind_rate:
-            # w_nw = R_b^w w_nb + w_bw => R_b^w w_nb_dot = w_nw_dot + w_bw x R_b^w w_nb
-            # (w_bw_dot neglected)
-            wdw += _cross(w_bw_w, self._wnww - w_bw_w)
-        mul(self._rwb3, wdw[None], out=PR3)  # R_w_b w_dot_w
-        red(PR3, 1, None, self._wdb)
-
-        # --- moment allocation (§5.3): qS [de, da, dr] = A^-1 (tau - tau0) ----------
-        draw = self._draw
-        self._bilinear(self._lay_dqs, self._dqs)
-        np.divide(self._dqs, t.qS, out=draw)
-        D = np.empty((5, n))  # [1, de, da, dr, dt]
-        dmax = self._dmax
-        np.maximum(draw[0], -dmax, out=D[1])
-        np.minimum(D[1], dmax, out=D[1])
-        if g.scale_lateral:
-            tt = self._tt
-            np.abs(draw[1:3], out=tt[0:2])
-            np.maximum(tt[0], tt[1], out=tt[2])
-            np.maximum(tt[2], dmax, out=tt[2])
-            np.divide(dmax, tt[2], out=tt[2])
-            mul(draw[1:3], tt[2], out=D[2:4])
-        else:
-            np.maximum(draw[1:3], -dmax, out=D[2:4])
-            np.minimum(D[2:4], dmax, out=D[2:4])
-
-        # --- airspeed and throttle (§5.5) --------------------------------------------
-        Va_err = np.subtract(t.Va, Vd)  # Vd, Vd_dot: scalar or (n,), broadcast
-        # anti-windup: freeze I_V while delta_t sits at a limit and V~ pushes further in
-        push = np.less(mul(self._sat, Va_err), 0.0)
-        I_V = mul(Va_err, dt)
-        add(I_V, self.I_V, out=I_V)
-        np.copyto(I_V, self.I_V, where=push)
-        # F_x^w without thrust at the new surfaces: F0 + dF . [de, da, dr]
-        D[0] = 1.0
-        F4 = self._F4
-        mul(WS[self._w.r_user + 5 : self._w.r_user + 9], D[0:4], out=F4)
-        F0 = red(F4, 0)
-        ca_cb = np.maximum(t.cacb, g.cos_min)
-        T_req = mul(Va_err, -self._mass * g.k_V)
-        T_req -= (self._mass * g.k_I) * I_V
-        if not (np.ndim(Vd_dot) == 0 and Vd_dot == 0.0):
-            T_req += self._mass * np.asarray(Vd_dot, dtype=np.float64)
-        T_req -= F0
-        T_req /= ca_cb
-        dt_cmd = fw.thrust_inverse(self.af, t.Va, t.Va2, T_req, t.T0)
-        D[4] = dt_cmd
-        sat = np.greater_equal(dt_cmd, 1.0).astype(np.float64)
-        sat -= dt_cmd <= 0.0
-
-        delta = D[1:5].T
-        # --- state and diagnostics -------------------------------------------------
-        self.sigma = sigma
-        self.I_V = I_V
-        self.delta_t_prev = dt_cmd
-        self.delta_prev = delta
-        self._sat = sat
-        self.Va_err = Va_err
-        self.T_req = T_req
+        wind_n = np.asarray(wind_n, dtype=np.float64)
+        if wind_n.shape == (3,):
+            wind_n = np.broadcast_to(wind_n, (n, 3))
+        elif wind_n.shape != (n, 3):
+            raise ValueError(
+                f"wind_n must have shape ({n}, 3) or (3,), got {wind_n.shape}"
+            )
+        delta = np.empty((n, 4))
+        _autopilot_loop(
+            self.params, self.state, x, np.ascontiguousarray(wind_n), q_nd, w_nd_d,
+            w_nd_d_dot, _vec(Vd, n), _vec(Vd_dot, n), float(dt), delta,
+        )  # fmt: skip
         return delta
 
-    # --- diagnostics of the last call (copies) ---------------------------------------
+    # --- held state and diagnostics of the last call (copies) -------------------------
+
+    @property
+    def sigma(self) -> FloatArray:
+        """(n,) sign in use (+1: e_q+, -1: e_q-)."""
+        return self.state.sigma.copy()
+
+    @property
+    def I_V(self) -> FloatArray:
+        """(n,) airspeed integrator [m s]."""
+        return self.state.I_V.copy()
+
+    @property
+    def delta_t_prev(self) -> FloatArray:
+        """(n,) last throttle."""
+        return self.state.delta_t_prev.copy()
+
+    @property
+    def delta_prev(self) -> FloatArray:
+        """(n, 4) last command."""
+        return self.state.delta_prev.copy()
 
     @property
     def eta(self) -> FloatArray:
         """(n,) eta~ of q_dw."""
-        return self._qdw[0].copy()
+        return self.state.eta.copy()
 
     @property
     def Va(self) -> FloatArray:
         """(n,) airspeed [m/s] at the last call."""
-        return self._w.WS[self._w.r_b + 3].copy()
+        return self.state.Va.copy()
+
+    @property
+    def Va_err(self) -> FloatArray:
+        """(n,) V~ = Va - Vd [m/s] at the last call."""
+        return self.state.Va_err.copy()
+
+    @property
+    def T_req(self) -> FloatArray:
+        """(n,) thrust asked of the propeller at the last call [N]."""
+        return self.state.T_req.copy()
 
     @property
     def e_q(self) -> FloatArray:
         """(n, 4) error function ``[1 - sigma eta~, eps~]`` (§5.1)."""
-        q = self._qdw.T.copy()
-        q[:, 0] = 1.0 - self.sigma * q[:, 0]
-        return q
+        return self.state.e_q.copy()
 
     @property
     def s(self) -> FloatArray:
         """(n, 3) sliding surface in w [rad/s]."""
-        return self._sv.T.copy()
+        return self.state.s.copy()
 
     @property
     def w_dw_w(self) -> FloatArray:
         """(n, 3) rate error w~ = w_nw_w - R_d_w w_nd_d [rad/s]."""
-        return self._werr.T.copy()
+        return self.state.w_dw_w.copy()
 
     @property
     def w_dot_cmd_b(self) -> FloatArray:
         """(n, 3) commanded body angular acceleration [rad/s^2]."""
-        return self._wdb.T.copy()
+        return self.state.w_dot_cmd_b.copy()
 
     @property
     def tau_cmd(self) -> FloatArray:
         """(n, 3) commanded body moment ``J w_dot_cmd_b + w x J w`` [N m]."""
-        w = self._w.X[0][10:13]
-        tau = _mv(self._J, self._wdb) + _cross(w, _mv(self._J, w))
-        return tau.T.copy()
+        return self.state.tau_cmd.copy()
 
     @property
     def delta_cmd(self) -> FloatArray:
         """(n, 4) command before surface saturation (throttle as output)."""
-        return np.concatenate((self._draw.T, self.delta_t_prev[:, None]), axis=1)
+        return self.state.delta_cmd.copy()
 
     @property
     def saturated(self) -> BoolArray:
         """(n, 4) bool: channel limited (surfaces at +-delta_max, throttle at 0/1)."""
-        return np.concatenate(
-            (self._draw.T != self.delta_prev[:, :3], (self._sat != 0.0)[:, None]), 1
-        )
-
-    # --- helpers ---------------------------------------------------------------------
-
-    def _wind_frame_rate(
-        self, x: FloatArray, wind_n: ArrayLike, t: fw.ControlTerms
-    ) -> FloatArray:
-        """(3, n) ``w_bw^w = [-alpha_dot sin(beta), -alpha_dot cos(beta), beta_dot]``.
-
-        From ``vr_b_dot = f_b / m - w_nb_b x vr_b`` (PHYSICS §1.3, wind rate neglected)
-        with the force of the previous command.
-        """
-        f_b, _ = fw.forces_moments(self.af, x, self.delta_prev, wind_n)
-        vr = t.vr
-        vr_dot = f_b.T / self._mass - _cross(t.X[10:13], vr)
-        u, v, w = vr
-        ud, vd, wd = vr_dot
-        Va_s = t.Va_s
-        beta = t.ab[1]
-        alpha_dot = (u * wd - w * ud) / np.maximum(u * u + w * w, self.gains.Va_min**2)
-        Va_dot = (u * ud + v * vd + w * wd) / Va_s
-        cb = np.maximum(np.cos(beta), 1e-3)
-        beta_dot = (vd * Va_s - v * Va_dot) / (Va_s * Va_s * cb)
-        sb = np.sin(beta)
-        return np.stack((-alpha_dot * sb, -alpha_dot * np.cos(beta), beta_dot))
+        return self.state.saturated.copy()
 
 
 # --- reference helpers for tests and demos --------------------------------------------
