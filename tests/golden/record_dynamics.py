@@ -166,18 +166,21 @@ AP_DIAG = (
 )  # fmt: skip
 
 
-def run_autopilot(g: dict[str, np.ndarray], record: bool = True):
+def run_autopilot(g: dict[str, np.ndarray], n_max: int | None = None):
     """The two recorded autopilot calls for every gain set, as one dict of arrays.
 
     Keys ``ap{j}_{call}_{name}`` with j the gain set, call ``first`` (fresh reset,
     Vd_dot = 0) or ``seq`` (21st call of the sequence with Vd_dot), name ``delta`` or
-    one of :data:`AP_DIAG`. Runs against whatever engine is importable.
+    one of :data:`AP_DIAG`. Runs against whatever engine is importable; ``n_max``
+    keeps only the first n_max aircraft of each gain set (rows are independent).
     """
     from uav_subsume_env.dynamics.autopilot import Autopilot
 
     af = airframes()["B"]
     out = {}
     for j, (gains, (lo, hi)) in enumerate(zip(gain_sets(), AP_SPLIT)):
+        if n_max is not None:
+            hi = min(hi, lo + n_max)
         n = hi - lo
         # first call after a reset
         ap = Autopilot(af, n, gains)

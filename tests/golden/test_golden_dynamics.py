@@ -145,3 +145,72 @@ def test_autopilot(ap_out, j):
     for call in ("first", "seq"):
         for name in ("delta", *rec.AP_DIAG):
             close(out[f"ap{j}_{call}_{name}"], f"ap{j}_{call}_{name}")
+
+
+def test_batch_equals_single_kernel_calls_bitwise(g):
+    """A batch of N through the public API equals N direct kernel calls bit for bit
+    (the way a compiled driver calls them), for RK4 and for the autopilot."""
+    from uav_subsume_env.dynamics.autopilot import Autopilot, autopilot_step_k
+
+    n = 40
+    B = AF["B"]
+    x, delta, wind, gust = (g[k][:n] for k in ("x", "delta", "wind_n", "gust_b"))
+    xb = fw.step(B, x, delta, wind, rec.DT, gust)
+    work = np.empty((4, 13))
+    for i in range(n):
+        xi = x[i].copy()
+        fw.rk4_step_k(B.params, xi, delta[i], wind[i], gust[i], rec.DT, work, xi)
+        assert np.array_equal(xi, xb[i])
+    # autopilot: 5 calls of the sequence, batched vs per-aircraft kernel calls
+    gains = rec.gain_sets()[1]
+    batch = Autopilot(B, n, gains)
+    single = Autopilot(B, n, gains)
+    d_i = np.empty(4)
+    for k in range(5):
+        xs, wind_n, q_nd, w, wd, Vd, Vd_dot = rec.autopilot_inputs(g, k, 0, n)
+        db = batch(xs, wind_n, q_nd, w, wd, Vd, rec.DT, Vd_dot)
+        for i in range(n):
+            autopilot_step_k(
+                single.params, single.state, i, xs[i], wind_n[i], q_nd[i], w[i],
+                wd[i], Vd[i], Vd_dot[i], rec.DT, d_i,
+            )  # fmt: skip
+            assert np.array_equal(d_i, db[i])
+    for a, b in zip(batch.state, single.state):
+        assert np.array_equal(a, b)
+
+
+def test_runs_as_plain_python_without_jit(tmp_path):
+    """``NUMBA_DISABLE_JIT=1``: the same source runs as Python and agrees."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "nojit.py"
+    script.write_text(
+        "import numpy as np, sys\n"
+        f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+        "import record_dynamics as rec\n"
+        "from uav_subsume_env.dynamics import fixedwing as fw\n"
+        "g = np.load(sys.argv[1])\n"
+        "n = 5\n"
+        "x1 = fw.step(rec.airframes()['P'], g['x'][:n], g['delta'][:n],"
+        " g['wind_n'][:n], rec.DT)\n"
+        "out = rec.run_autopilot({k: g[k] for k in g.files}, n_max=n)\n"
+        "np.savez(sys.argv[2], x1=x1, **out)\n"
+    )
+    res = tmp_path / "res.npz"
+    env = {**__import__("os").environ, "NUMBA_DISABLE_JIT": "1"}
+    subprocess.run(
+        [sys.executable, str(script), str(Path(__file__).with_name("dynamics.npz")),
+         str(res)], check=True, env=env, timeout=600,
+    )  # fmt: skip
+    r = np.load(res)
+    np.testing.assert_allclose(r["x1"], GOLD["stepP"][:5], rtol=1e-10, atol=1e-10)
+    for key in r.files:
+        if key.startswith("ap"):
+            old = GOLD[key][:5]
+            if old.dtype == bool:
+                assert np.array_equal(r[key], old), key
+            else:
+                np.testing.assert_allclose(
+                    r[key], old, rtol=1e-9, atol=1e-9, err_msg=key
+                )
