@@ -16,8 +16,8 @@ from uav_subsume_env.dynamics.wind import (
     DRYDEN_SIMULINK,
     DrydenConfig,
     Wind,
-    _double_pole_normalized,
     double_pole_discrete,
+    double_pole_normalized_k,
     double_pole_stationary,
     dryden_parameters,
     forming_filter,
@@ -39,6 +39,15 @@ def _run(wind: Wind, steps: int, dt: float, h, Va) -> np.ndarray:
     for k in range(steps):
         out[k] = wind.step(dt, h, Va) - mean
     return out
+
+
+def _double_pole_normalized(a):
+    """(p11, p12, p21, p22, l11, l21, l22) arrays over a, from the per-step kernel."""
+    a = np.asarray(a, dtype=np.float64)
+    out = np.empty((7,) + a.shape)
+    for k in np.ndindex(a.shape):
+        out[(slice(None),) + k] = double_pole_normalized_k(float(a[k]))
+    return tuple(out)
 
 
 def _R_analytic(tau, L, sigma, V, axis):

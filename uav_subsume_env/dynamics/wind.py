@@ -1,4 +1,4 @@
-"""Mean wind plus MIL-F-8785C Dryden turbulence, batched over aircraft (PHYSICS.md §4).
+"""Mean wind plus MIL-F-8785C Dryden turbulence as compiled kernels (PHYSICS.md §4).
 
 Frames. The gust components ``u_g, v_g, w_g`` live in the *gust frame* g: a horizontal
 frame whose x axis (u) points along ``config.component_heading`` (by default along the
@@ -30,10 +30,26 @@ depends only on ``a = V dt / L``::
 
 When V or h (hence L and sigma) change, the normalised state is kept, so the process
 stays exactly stationary with the new parameters (no variance transient after a climb).
+The state and the noise of one aircraft are ordered ``[u, v1, w1, v2, w2]`` (v1, w1:
+first states of the v, w filters; v2, w2: second states).
+
+Code layout (issue 11). Every equation is a per-aircraft ``@njit`` kernel that
+allocates nothing (compiled without Numba's runtime): :func:`dryden_parameters_k`
+(L, sigma from h), :func:`ou_normalized_k` / :func:`double_pole_normalized_k` (exact
+transitions), :func:`output_matrix_k` (H), :func:`gust_frame_k` (R_g_n from the mean
+wind), :func:`dryden_update_k` (the recompute-when-moved rule), :func:`dryden_reset_k`,
+:func:`set_mean_wind_k` and ONE step kernel :func:`dryden_step_k` (with
+:func:`dryden_step_next_k`, the same step reading the aircraft's next pre-drawn noise
+row). They take a :class:`DrydenKernelParams` made from the frozen
+:class:`DrydenConfig` and a :class:`DrydenState` of arrays with the aircraft first. The
+public functions and :class:`Wind` are thin wrappers around one compiled loop over them.
 
 Randomness (ARCHITECTURE.md "Randomness"): one ``numpy.random.Generator`` per aircraft.
 Aircraft i consumes exactly 5 standard normals per step and 5 per reset from its own
 stream, in order; its wind never depends on the batch size or on the noise block size.
+The normals are drawn ahead in Python into ``Wind.noise`` (n, B, 5) and read by the
+kernels at the per-aircraft position ``Wind.noise_pos``; see :class:`Wind` for the
+protocol a compiled driver follows to run K substeps in one call.
 """
 
 from __future__ import annotations
@@ -41,24 +57,44 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "DrydenConfig",
     "DrydenParams",
+    "DrydenKernelParams",
+    "DrydenState",
     "DRYDEN_SIMULINK",
     "DRYDEN_BEARD_LIGHT_LOW",
     "DRYDEN_OFF",
     "DRYDEN_PRESETS",
     "POE_LEVELS",
+    "NOISE_PER_STEP",
     "dryden_parameters",
     "forming_filter",
     "ou_discrete",
     "double_pole_discrete",
     "double_pole_stationary",
+    "dryden_kernel_params",
+    "dryden_parameters_k",
+    "ou_discrete_k",
+    "ou_normalized_k",
+    "double_pole_q_k",
+    "double_pole_discrete_k",
+    "double_pole_stationary_k",
+    "double_pole_normalized_k",
+    "output_matrix_k",
+    "gust_frame_k",
+    "set_mean_wind_k",
+    "dryden_reset_k",
+    "dryden_update_k",
+    "dryden_step_k",
+    "dryden_step_next_k",
     "Wind",
 ]
 
@@ -189,6 +225,11 @@ class DrydenConfig:
         """Low-altitude vertical intensity sigma_w = 0.1 W6 (W20), m/s."""
         return 0.1 * self.W6
 
+    @property
+    def kernel_params(self) -> DrydenKernelParams:
+        """The settings as a :class:`DrydenKernelParams` for the kernels (cached)."""
+        return dryden_kernel_params(self)
+
 
 #: "The default settings as in Simulink" (PHYSICS.md §4.6): W6 = 15 m/s, light POE.
 DRYDEN_SIMULINK = DrydenConfig()
@@ -205,6 +246,10 @@ DRYDEN_PRESETS = {
 }
 
 
+#: Standard normals one aircraft consumes per step (and per reset): [u, v1, w1, v2, w2].
+NOISE_PER_STEP = 5
+
+
 class DrydenParams(NamedTuple):
     """Dryden scale lengths (m) and intensities (m/s), each shaped like the altitude."""
 
@@ -216,6 +261,520 @@ class DrydenParams(NamedTuple):
     sigma_w: FloatArray
 
 
+class DrydenKernelParams(NamedTuple):
+    """:class:`DrydenConfig` as plain numbers and tables, the kernels' ``dp`` argument.
+
+    Build it with ``config.kernel_params`` (or :func:`dryden_kernel_params`).
+    """
+
+    turbulence: bool  # False: mean wind only, no noise read
+    fixed: bool  # True: (L, sigma) below, independent of altitude
+    L_u: float  # fixed scale lengths, m (0 in the altitude model)
+    L_v: float
+    L_w: float
+    sigma_u: float  # fixed intensities, m/s (0 in the altitude model)
+    sigma_v: float
+    sigma_w: float
+    sigma_low: float  # 0.1 W6, m/s: sigma_w near the ground
+    sigma_2000: float  # POE-table sigma at 2000 ft, m/s
+    L_high: float  # scale length above 2000 ft, m
+    h_min: float  # altitude clip, m
+    poe_alt_ft: FloatArray  # (12,) MIL-F-8785C Fig. 7 altitudes, ft
+    poe_sigma_fts: FloatArray  # (12,) sigma of the chosen POE level, ft/s
+    has_heading: bool  # True: gust u axis along heading (cos/sin below)
+    cos_heading: float
+    sin_heading: float
+    recompute_tol: float  # relative move of h or Va that triggers a recomputation
+
+
+@lru_cache(maxsize=64)
+def dryden_kernel_params(config: DrydenConfig) -> DrydenKernelParams:
+    """The kernels' parameters of ``config`` (cached per config; do not mutate)."""
+    table = _POE_SIGMA_FTS[config.poe]
+    fixed = config.fixed
+    L = config.scale_lengths if fixed else (0.0, 0.0, 0.0)
+    s = config.intensities if fixed else (0.0, 0.0, 0.0)
+    heading = config.component_heading
+    return DrydenKernelParams(
+        turbulence=bool(config.turbulence),
+        fixed=bool(fixed),
+        L_u=float(L[0]),
+        L_v=float(L[1]),
+        L_w=float(L[2]),
+        sigma_u=float(s[0]),
+        sigma_v=float(s[1]),
+        sigma_w=float(s[2]),
+        sigma_low=float(config.sigma_low),
+        sigma_2000=float(np.interp(2000.0, _POE_ALT_FT, table)) * FT,
+        L_high=float(config.L_high),
+        h_min=float(config.h_min),
+        poe_alt_ft=_POE_ALT_FT.copy(),
+        poe_sigma_fts=table.copy(),
+        has_heading=heading is not None,
+        cos_heading=1.0 if heading is None else math.cos(heading),
+        sin_heading=0.0 if heading is None else math.sin(heading),
+        recompute_tol=float(config.recompute_tol),
+    )
+
+
+class DrydenState(NamedTuple):
+    """Per-aircraft Dryden state: arrays with the aircraft first, written in place.
+
+    ``Wind.state`` holds the live arrays; the kernels read and write row ``i``.
+    """
+
+    z: FloatArray  # (n, 5) normalised filter state [u, v1, w1, v2, w2] ~ N(0, I)
+    Phi_u: FloatArray  # (n,) u transition e^{-a_u}
+    G_u: FloatArray  # (n,) u noise gain sqrt(1 - e^{-2 a_u})
+    Phi_v: FloatArray  # (n, 2, 2) v transition Phi_z on [z_v1, z_v2]
+    G_v: FloatArray  # (n, 2, 2) lower Cholesky factor of I - Phi_z Phi_z^T
+    Phi_w: FloatArray  # (n, 2, 2) w transition
+    G_w: FloatArray  # (n, 2, 2)
+    H: FloatArray  # (n, 3, 5) output matrix, gust_n = H @ z
+    L: FloatArray  # (n, 3) scale lengths in use (L_u, L_v, L_w), m
+    sigma: FloatArray  # (n, 3) intensities in use, m/s
+    h_ref: FloatArray  # (n,) altitude of the last recomputation of L, sigma, H
+    Va_ref: FloatArray  # (n,) airspeed of the last recomputation of the transition
+    h_tol: FloatArray  # (n,) recompute L, sigma, H when |h - h_ref| > h_tol (-1: force)
+    Va_tol: FloatArray  # (n,) recompute the transition when |Va - Va_ref| > Va_tol
+    dt_ref: FloatArray  # (n,) dt of the transition in use (a new dt forces both)
+    cos_g: FloatArray  # (n,) cos of the gust-frame heading (R_g_n)
+    sin_g: FloatArray  # (n,) sin of the gust-frame heading
+    mean_n: FloatArray  # (n, 3) mean wind, NED, m/s
+    gust_n: FloatArray  # (n, 3) current turbulence, NED, m/s
+
+
+def _new_state(n: int) -> DrydenState:
+    """Zero state of n aircraft: parameters NaN, every recomputation forced."""
+    z2 = np.zeros((n, 2, 2))
+    return DrydenState(
+        z=np.zeros((n, NOISE_PER_STEP)),
+        Phi_u=np.zeros(n),
+        G_u=np.zeros(n),
+        Phi_v=z2,
+        G_v=z2.copy(),
+        Phi_w=z2.copy(),
+        G_w=z2.copy(),
+        H=np.zeros((n, 3, NOISE_PER_STEP)),
+        L=np.full((n, 3), np.nan),
+        sigma=np.full((n, 3), np.nan),
+        h_ref=np.full(n, np.nan),
+        Va_ref=np.full(n, np.nan),
+        h_tol=np.full(n, -1.0),
+        Va_tol=np.full(n, -1.0),
+        dt_ref=np.full(n, np.nan),
+        cos_g=np.ones(n),
+        sin_g=np.zeros(n),
+        mean_n=np.zeros((n, 3)),
+        gust_n=np.zeros((n, 3)),
+    )
+
+
+# ---------------------------------------------------------------- kernels
+# Every kernel is compiled with ``_nrt=False`` (no Numba runtime): they allocate
+# nothing, so they need none, and without it Numba emits no reference counting for
+# the arrays they receive (with it, a DrydenState of 19 arrays costs about 40 atomic
+# operations per call wherever Numba's pruning fails, e.g. around a call that is not
+# inlined). Allocating inside a kernel is then a compile error. error_model="numpy":
+# x / 0 gives inf/nan as in numpy (the numpy engine's semantics), no exception branch.
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _interp_k(x, xp, fp):
+    """``np.interp(x, xp, fp)`` for one point, same arithmetic (xp increasing)."""
+    if x != x:
+        return x
+    last = xp.shape[0] - 1
+    if x < xp[0]:
+        return fp[0]
+    if x > xp[last]:
+        return fp[last]
+    j = 0
+    while j < last and xp[j + 1] <= x:
+        j += 1
+    if j == last or xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def dryden_parameters_k(dp, h):
+    """Scale lengths and intensities at altitude h, m (PHYSICS.md §4.2, table §4.3).
+
+    Returns:
+        (L_u, L_v, L_w, sigma_u, sigma_v, sigma_w): m and m/s.
+    """
+    if dp.fixed:
+        return dp.L_u, dp.L_v, dp.L_w, dp.sigma_u, dp.sigma_v, dp.sigma_w
+    h_ft = (dp.h_min if h < dp.h_min else h) / FT  # clipped at h_min (10 ft)
+    sig_low = dp.sigma_low
+    # low altitude, h <= 1000 ft (formulas in ft)
+    h_lo = 1000.0 if h_ft > 1000.0 else h_ft
+    d = 0.177 + 0.000823 * h_lo
+    L_uv_lo = h_lo / d**1.2 * FT  # L_u = L_v = h / (0.177 + 0.000823 h)^1.2
+    L_w_lo = h_lo * FT  # L_w = h
+    sig_uv_lo = sig_low / d**0.4  # sigma_u = sigma_v = sigma_w / (...)^0.4
+    # 1000 < h < 2000 ft: blend the parameters; above: isotropic, sigma from Fig. 7
+    t = (h_ft - 1000.0) / 1000.0
+    if t < 0.0:
+        t = 0.0
+    elif t > 1.0:
+        t = 1.0
+    L_mid = (1000.0 * FT) + t * (dp.L_high - 1000.0 * FT)
+    sig_mid = sig_low + t * (dp.sigma_2000 - sig_low)
+    sig_hi = _interp_k(h_ft, dp.poe_alt_ft, dp.poe_sigma_fts) * FT
+    if h_ft >= 2000.0:
+        sig_mid = sig_hi
+    if h_ft <= 1000.0:
+        return L_uv_lo, L_uv_lo, L_w_lo, sig_uv_lo, sig_uv_lo, sig_low
+    return L_mid, L_mid, L_mid, sig_mid, sig_mid, sig_mid
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def ou_discrete_k(T, dt):
+    """Exact step of the u filter A = -1/T, B = 1 (§4.4): (phi, q).
+
+    phi = e^{-dt/T}, q = (T/2)(1 - e^{-2 dt/T}) the discrete process variance.
+    """
+    a = dt / T
+    return math.exp(-a), 0.5 * T * -math.expm1(-2.0 * a)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def ou_normalized_k(a):
+    """u step in normalised coordinates, a = V dt / L: z <- phi z + g n; (phi, g)."""
+    return math.exp(-a), math.sqrt(-math.expm1(-2.0 * a))
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def double_pole_q_k(b):
+    """Normalised process covariance I - Phi_z Phi_z^T of the v/w step, b = 2 dt / T.
+
+    Returns:
+        (q11, q12, q22).
+    """
+    eb = math.exp(-b)
+    if b < 0.02:
+        # q11 = 1 - e^{-b}(1 + b + b^2/2) = e^{-b} sum_{k>=3} b^k/k! cancels for small
+        # b, so use the series there (terms to b^7: relative error < 5e-13 for
+        # b < 0.02; the direct form's absolute error ~1e-16 is what matters above it).
+        series = (b * b * b / 6.0) * (
+            1.0 + b * (0.25 + b * (0.05 + b * (1 / 120 + b / 840)))
+        )
+        q11 = eb * series
+    else:
+        q11 = 1.0 - eb * (1.0 + b + 0.5 * b * b)
+    q12 = 0.5 * b * b * eb
+    q22 = q11 + 2.0 * b * eb
+    return q11, q12, q22
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def double_pole_discrete_k(T, dt, Phi, Q):
+    """Exact step of the v/w filter A = [[0, 1], [-1/T^2, -2/T]], B = [0; 1] (§4.4).
+
+    Writes Phi (2, 2) = e^{-a} [[1 + a, dt], [-dt/T^2, 1 - a]], a = dt/T, and the Van
+    Loan covariance Q (2, 2) = D Q_z D, D = diag(T^{3/2}/2, T^{1/2}/2).
+    """
+    a = dt / T
+    e = math.exp(-a)
+    Phi[0, 0] = e * (1.0 + a)
+    Phi[0, 1] = e * dt
+    Phi[1, 0] = -e * dt / T**2
+    Phi[1, 1] = e * (1.0 - a)
+    q11, q12, q22 = double_pole_q_k(2.0 * a)
+    Q[0, 0] = 0.25 * T**3 * q11
+    Q[0, 1] = 0.25 * T**2 * q12
+    Q[1, 0] = Q[0, 1]
+    Q[1, 1] = 0.25 * T * q22
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def double_pole_stationary_k(T, P):
+    """Writes P (2, 2) = diag(T^3/4, T/4), the stationary covariance of v/w."""
+    P[0, 0] = 0.25 * T**3
+    P[0, 1] = 0.0
+    P[1, 0] = 0.0
+    P[1, 1] = 0.25 * T
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def double_pole_normalized_k(a):
+    """Normalised v/w step for a = V dt / L: z <- Phi_z z + G n.
+
+    Returns:
+        (p11, p12, p21, p22, l11, l21, l22): Phi_z = [[p11, p12], [p21, p22]] =
+        e^{-a} [[1 + a, a], [-a, 1 - a]] and G = [[l11, 0], [l21, l22]], the lower
+        Cholesky factor of I - Phi_z Phi_z^T (so z stays N(0, I)).
+    """
+    e = math.exp(-a)
+    ea = e * a
+    q11, q12, q22 = double_pole_q_k(2.0 * a)
+    l11 = math.sqrt(q11)
+    l21 = q12 / (1e-300 if l11 < 1e-300 else l11)
+    r = q22 - l21 * l21
+    l22 = math.sqrt(0.0 if r < 0.0 else r)
+    return e + ea, ea, -ea, e - ea, l11, l21, l22
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def output_matrix_k(sigma_u, sigma_v, sigma_w, cos_g, sin_g, H):
+    """Writes H (3, 5) with gust_n = H @ z, z = [u, v1, w1, v2, w2] (§4.4, §4.5).
+
+    Gust frame: u = sigma_u z_u, v = sigma_v/2 (z_v1 + sqrt3 z_v2), w = sigma_w/2
+    (z_w1 + sqrt3 z_w2); then R_g_n: north = c u - s v, east = s u + c v, down = w.
+    """
+    for r in range(3):
+        for j in range(NOISE_PER_STEP):
+            H[r, j] = 0.0
+    H[0, 0] = cos_g * sigma_u
+    H[1, 0] = sin_g * sigma_u
+    hv = 0.5 * sigma_v
+    H[0, 1] = -sin_g * hv
+    H[1, 1] = cos_g * hv
+    hv = hv * _SQRT3
+    H[0, 3] = -sin_g * hv
+    H[1, 3] = cos_g * hv
+    H[2, 2] = 0.5 * sigma_w
+    H[2, 4] = (0.5 * _SQRT3) * sigma_w
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def gust_frame_k(dp, north, east):
+    """(cos, sin) of the gust-frame heading (R_g_n): the configured heading, else
+    that of the horizontal mean wind (north, east), m/s; north when that is zero."""
+    if dp.has_heading:
+        return dp.cos_heading, dp.sin_heading
+    hor = math.hypot(north, east)
+    if hor > 0.0:
+        return north / hor, east / hor
+    return 1.0, 0.0
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def set_mean_wind_k(dp, st, i, mean_n):
+    """Set aircraft i's mean wind ``mean_n`` (3,), NED, m/s, and its gust frame.
+
+    Writes st.mean_n[i], st.cos_g[i], st.sin_g[i]; sets st.h_tol[i] = st.Va_tol[i] =
+    -1 so that the next step rebuilds H and the transition.
+    """
+    for c in range(3):
+        st.mean_n[i, c] = mean_n[c]
+    c, s = gust_frame_k(dp, mean_n[0], mean_n[1])
+    st.cos_g[i] = c
+    st.sin_g[i] = s
+    st.h_tol[i] = -1.0
+    st.Va_tol[i] = -1.0
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _gust_k(st, i):
+    """st.gust_n[i] = st.H[i] @ st.z[i] (§4.5)."""
+    H, z, gust_n = st.H[i], st.z[i], st.gust_n[i]
+    for r in range(3):
+        acc = H[r, 0] * z[0]
+        for j in range(1, NOISE_PER_STEP):
+            acc += H[r, j] * z[j]
+        gust_n[r] = acc
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _set_parameters_k(dp, st, i, h):
+    """L, sigma and H of aircraft i at altitude h."""
+    L_u, L_v, L_w, s_u, s_v, s_w = dryden_parameters_k(dp, h)
+    st.L[i, 0] = L_u
+    st.L[i, 1] = L_v
+    st.L[i, 2] = L_w
+    st.sigma[i, 0] = s_u
+    st.sigma[i, 1] = s_v
+    st.sigma[i, 2] = s_w
+    output_matrix_k(s_u, s_v, s_w, st.cos_g[i], st.sin_g[i], st.H[i])
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _set_double_pole_k(Phi_z, G, a):
+    """Phi_z, G (2, 2) = the normalised v/w step for a = V dt / L."""
+    p11, p12, p21, p22, l11, l21, l22 = double_pole_normalized_k(a)
+    Phi_z[0, 0] = p11
+    Phi_z[0, 1] = p12
+    Phi_z[1, 0] = p21
+    Phi_z[1, 1] = p22
+    G[0, 0] = l11
+    G[0, 1] = 0.0
+    G[1, 0] = l21
+    G[1, 1] = l22
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def dryden_reset_k(dp, st, i, h, Va):
+    """Restart aircraft i in stationarity at altitude h, airspeed Va (§4.4 step 4).
+
+    The caller has written z0 ~ N(0, I) into st.z[i] (drawn from the aircraft's
+    stream). Writes st.L[i], st.sigma[i], st.H[i], st.gust_n[i] (turbulence on) and the
+    references h_ref, Va_ref; the transition is built at the next step (tolerances -1).
+    """
+    if dp.turbulence:
+        _set_parameters_k(dp, st, i, h)
+        _gust_k(st, i)
+    st.h_ref[i] = h
+    st.Va_ref[i] = Va
+    st.h_tol[i] = -1.0
+    st.Va_tol[i] = -1.0
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def dryden_update_k(dp, st, i, dt, h, Va):
+    """Recompute aircraft i's coefficients where it has moved (config.recompute_tol).
+
+    L, sigma and H are rebuilt when |h - h_ref| > h_tol, the exact transition when
+    either h or Va moved (|Va - Va_ref| > Va_tol) or dt changed. Va < 0 is taken as 0
+    (frozen gusts). The state z is kept (normalised coordinates, §4.4 step 5).
+    """
+    if dt != st.dt_ref[i]:
+        st.dt_ref[i] = dt
+        st.h_tol[i] = -1.0
+        st.Va_tol[i] = -1.0
+    stale_h = abs(h - st.h_ref[i]) > st.h_tol[i]
+    stale_V = abs(Va - st.Va_ref[i]) > st.Va_tol[i]
+    if stale_h or stale_V:
+        _recompute_k(dp, st, i, dt, h, Va, stale_h)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _recompute_k(dp, st, i, dt, h, Va, stale_h):
+    """The recomputation of :func:`dryden_update_k` (off the per-step path)."""
+    if stale_h:  # altitude moved: new L, sigma and H
+        _set_parameters_k(dp, st, i, h)
+        st.h_ref[i] = h
+        if dp.fixed:
+            st.h_tol[i] = math.inf
+        else:
+            ah = abs(h)
+            st.h_tol[i] = dp.recompute_tol * (dp.h_min if ah < dp.h_min else ah)
+    # new exact transition for a = V dt / L
+    V = 0.0 if Va < 0.0 else Va
+    Vdt = V * dt
+    phi, g = ou_normalized_k(Vdt / st.L[i, 0])
+    st.Phi_u[i] = phi
+    st.G_u[i] = g
+    _set_double_pole_k(st.Phi_v[i], st.G_v[i], Vdt / st.L[i, 1])
+    _set_double_pole_k(st.Phi_w[i], st.G_w[i], Vdt / st.L[i, 2])
+    st.Va_ref[i] = Va
+    st.Va_tol[i] = dp.recompute_tol * (1.0 if V < 1.0 else V)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _advance_k(st, i, n):
+    """z[i] <- Phi z[i] + G n (normalised exact step), then gust_n[i] = H z[i].
+
+    n: (5,) standard normals [u, v1, w1, v2, w2].
+    """
+    z = st.z[i]
+    z_u, z_v1, z_w1, z_v2, z_w2 = z[0], z[1], z[2], z[3], z[4]
+    Pv, Gv, Pw, Gw = st.Phi_v[i], st.G_v[i], st.Phi_w[i], st.G_w[i]
+    # u: z <- e^{-a} z + sqrt(1 - e^{-2a}) n;  v, w: z <- Phi_z z + G n
+    z[0] = st.Phi_u[i] * z_u + st.G_u[i] * n[0]
+    z[1] = Pv[0, 0] * z_v1 + Pv[0, 1] * z_v2 + Gv[0, 0] * n[1]
+    z[2] = Pw[0, 0] * z_w1 + Pw[0, 1] * z_w2 + Gw[0, 0] * n[2]
+    z[3] = Pv[1, 0] * z_v1 + Pv[1, 1] * z_v2 + Gv[1, 0] * n[1] + Gv[1, 1] * n[3]
+    z[4] = Pw[1, 0] * z_w1 + Pw[1, 1] * z_w2 + Gw[1, 0] * n[2] + Gw[1, 1] * n[4]
+    _gust_k(st, i)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def dryden_step_k(dp, st, i, dt, h, Va, noise5, wind_out):
+    """Advance aircraft i's turbulence by dt (exact discretisation, §4.4).
+
+    Args:
+        dp: DrydenKernelParams.
+        st: DrydenState (row i read and written).
+        i: aircraft index.
+        dt: step, s (> 0).
+        h: altitude above ground, m.
+        Va: airspeed, m/s (< 0 taken as 0).
+        noise5: (5,) standard normals of this aircraft for this step, [u, v1, w1, v2,
+            w2]; unused when turbulence is off.
+        wind_out: (3,) written: total wind mean_n + R_g_n u_g, NED, m/s.
+
+    Writes st.z[i], st.gust_n[i] and, on a recomputation, the coefficients of row i.
+    """
+    if dp.turbulence:
+        dryden_update_k(dp, st, i, dt, h, Va)
+        _advance_k(st, i, noise5)
+    _wind_out_k(dp, st, i, wind_out)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def dryden_step_next_k(dp, st, noise, pos, i, dt, h, Va, wind_out):
+    """:func:`dryden_step_k` with aircraft i's next noise row, for the driver.
+
+    Uses ``noise[i, pos[i]]`` as noise5 and advances ``pos[i] += 1`` (turbulence on;
+    off: nothing is read and pos is unchanged). ``Wind.reserve(k)`` must have been
+    called before the k steps taken since. Writes what dryden_step_k writes.
+    """
+    if dp.turbulence:
+        dryden_update_k(dp, st, i, dt, h, Va)
+        _advance_k(st, i, noise[i, pos[i]])
+        pos[i] += 1
+    _wind_out_k(dp, st, i, wind_out)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _wind_out_k(dp, st, i, wind_out):
+    """wind_out (3,) = mean_n[i] + gust_n[i] (turbulence off: mean_n[i])."""
+    for c in range(3):
+        wind_out[c] = (
+            st.mean_n[i, c] + st.gust_n[i, c] if dp.turbulence else st.mean_n[i, c]
+        )
+
+
+# ---------------------------------------------------------------- compiled loops
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _parameters_loop(dp, h, out):
+    """out (6, m) = (L_u, L_v, L_w, sigma_u, sigma_v, sigma_w) at each h (m,)."""
+    for k in range(h.shape[0]):
+        p = dryden_parameters_k(dp, h[k])
+        for j in range(6):
+            out[j, k] = p[j]
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _ou_loop(T, dt, phi, q):
+    for k in range(T.shape[0]):
+        phi[k], q[k] = ou_discrete_k(T[k], dt)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _double_pole_loop(T, dt, Phi, Q):
+    for k in range(T.shape[0]):
+        double_pole_discrete_k(T[k], dt, Phi[k], Q[k])
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _stationary_loop(T, P):
+    for k in range(T.shape[0]):
+        double_pole_stationary_k(T[k], P[k])
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _set_mean_loop(dp, st, idx, mean_n):
+    for k in range(idx.shape[0]):
+        set_mean_wind_k(dp, st, idx[k], mean_n[idx[k]])
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _reset_loop(dp, st, idx, h, Va):
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        dryden_reset_k(dp, st, i, h[i], Va[i])
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _step_loop(dp, st, noise, pos, dt, h, Va, wind_out):
+    for i in range(h.shape[0]):
+        dryden_step_next_k(dp, st, noise, pos, i, dt, h[i], Va[i], wind_out[i])
+
+
+# ---------------------------------------------------------------- public functions
 def dryden_parameters(h: ArrayLike, config: DrydenConfig) -> DrydenParams:
     """Scale lengths and intensities against altitude (PHYSICS.md §4.2, table §4.3).
 
@@ -228,32 +787,9 @@ def dryden_parameters(h: ArrayLike, config: DrydenConfig) -> DrydenParams:
         m/s.
     """
     h = np.asarray(h, dtype=np.float64)
-    if config.fixed:
-        L, s = config.scale_lengths, config.intensities
-        return DrydenParams(*(np.full(h.shape, v) for v in (*L, *s)))
-    h_ft = np.maximum(h, config.h_min) / FT
-    sig_low = config.sigma_low
-    # low altitude, h <= 1000 ft (formulas in ft)
-    h_lo = np.minimum(h_ft, 1000.0)
-    d = 0.177 + 0.000823 * h_lo
-    L_uv_lo = h_lo / d**1.2 * FT
-    L_w_lo = h_lo * FT
-    sig_uv_lo = sig_low / d**0.4
-    # 1000 < h < 2000 ft: blend the parameters; above: isotropic, sigma from Fig. 7
-    table = _POE_SIGMA_FTS[config.poe]
-    sig_2000 = float(np.interp(2000.0, _POE_ALT_FT, table)) * FT
-    t = np.clip((h_ft - 1000.0) / 1000.0, 0.0, 1.0)
-    L_mid = (1000.0 * FT) + t * (config.L_high - 1000.0 * FT)
-    sig_mid = sig_low + t * (sig_2000 - sig_low)
-    sig_hi = np.interp(h_ft, _POE_ALT_FT, table) * FT
-    low = h_ft <= 1000.0
-    high = h_ft >= 2000.0
-    L_uv = np.where(low, L_uv_lo, L_mid)
-    L_w = np.where(low, L_w_lo, L_mid)
-    sig_mid = np.where(high, sig_hi, sig_mid)
-    sig_uv = np.where(low, sig_uv_lo, sig_mid)
-    sig_w = np.where(low, sig_low, sig_mid)
-    return DrydenParams(L_uv, L_uv.copy(), L_w, sig_uv, sig_uv.copy(), sig_w)
+    out = np.empty((6, h.size))
+    _parameters_loop(config.kernel_params, np.ascontiguousarray(h).reshape(-1), out)
+    return DrydenParams(*(out[j].reshape(h.shape) for j in range(6)))
 
 
 def forming_filter(
@@ -261,7 +797,8 @@ def forming_filter(
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Continuous state-space form (A, B, C) of one Dryden filter (PHYSICS.md §4.4).
 
-    Driven by unit-intensity white noise, E[n(t) n(t + tau)] = delta(tau).
+    Driven by unit-intensity white noise, E[n(t) n(t + tau)] = delta(tau). A reference
+    for tests and analysis; the simulation uses the exact discrete kernels.
 
     Args:
         L: scale length, m.
@@ -295,23 +832,9 @@ def ou_discrete(T: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
         process variance (stationary variance T/2).
     """
     T = np.asarray(T, dtype=np.float64)
-    a = dt / T
-    return np.exp(-a), 0.5 * T * -np.expm1(-2.0 * a)
-
-
-def _double_pole_q(b: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Normalised process covariance I - Phi_z Phi_z^T entries for b = 2 dt / T."""
-    eb = np.exp(-b)
-    # q11 = 1 - e^{-b}(1 + b + b^2/2) = e^{-b} sum_{k>=3} b^k/k! cancels for small b,
-    # so use the series there (terms to b^7: relative error < 5e-13 for b < 0.02;
-    # the direct form's absolute error ~1e-16 is what matters above that).
-    series = (b * b * b / 6.0) * (
-        1.0 + b * (0.25 + b * (0.05 + b * (1 / 120 + b / 840)))
-    )
-    q11 = np.where(b < 0.02, eb * series, 1.0 - eb * (1.0 + b + 0.5 * b * b))
-    q12 = 0.5 * b * b * eb
-    q22 = q11 + 2.0 * b * eb
-    return q11, q12, q22
+    phi, q = np.empty(T.size), np.empty(T.size)
+    _ou_loop(np.ascontiguousarray(T).reshape(-1), float(dt), phi, q)
+    return phi.reshape(T.shape)[()], q.reshape(T.shape)[()]
 
 
 def double_pole_discrete(T: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
@@ -329,70 +852,27 @@ def double_pole_discrete(T: ArrayLike, dt: float) -> tuple[FloatArray, FloatArra
         Phi (..., 2, 2) and Q_d (..., 2, 2).
     """
     T = np.asarray(T, dtype=np.float64)
-    a = dt / T
-    e = np.exp(-a)
-    Phi = np.empty(T.shape + (2, 2))
-    Phi[..., 0, 0] = e * (1.0 + a)
-    Phi[..., 0, 1] = e * dt
-    Phi[..., 1, 0] = -e * dt / T**2
-    Phi[..., 1, 1] = e * (1.0 - a)
-    q11, q12, q22 = _double_pole_q(2.0 * a)
-    Q = np.empty(T.shape + (2, 2))
-    Q[..., 0, 0] = 0.25 * T**3 * q11
-    Q[..., 0, 1] = Q[..., 1, 0] = 0.25 * T**2 * q12
-    Q[..., 1, 1] = 0.25 * T * q22
-    return Phi, Q
+    Phi, Q = np.empty((T.size, 2, 2)), np.empty((T.size, 2, 2))
+    _double_pole_loop(np.ascontiguousarray(T).reshape(-1), float(dt), Phi, Q)
+    return Phi.reshape(T.shape + (2, 2)), Q.reshape(T.shape + (2, 2))
 
 
 def double_pole_stationary(T: ArrayLike) -> FloatArray:
     """Stationary covariance P = diag(T^3/4, T/4) of the v/w filter, (..., 2, 2)."""
     T = np.asarray(T, dtype=np.float64)
-    P = np.zeros(T.shape + (2, 2))
-    P[..., 0, 0] = 0.25 * T**3
-    P[..., 1, 1] = 0.25 * T
-    return P
-
-
-def _double_pole_normalized(a: FloatArray) -> tuple[FloatArray, ...]:
-    """Normalised v/w transition for a = V dt / L.
-
-    Returns:
-        (p11, p12, p21, p22, l11, l21, l22): Phi_z = [[p11, p12], [p21, p22]] and the
-        lower Cholesky factor [[l11, 0], [l21, l22]] of I - Phi_z Phi_z^T.
-    """
-    e = np.exp(-a)
-    ea = e * a
-    q11, q12, q22 = _double_pole_q(2.0 * a)
-    l11 = np.sqrt(q11)
-    l21 = q12 / np.maximum(l11, 1e-300)
-    l22 = np.sqrt(np.maximum(q22 - l21 * l21, 0.0))
-    return e + ea, ea, -ea, e - ea, l11, l21, l22
-
-
-# Row order of the normalised state z and of the noise n, per aircraft:
-# [u, v1, w1, v2, w2] (v1, w1: first states of the v, w filters; v2, w2: second).
-_NS = 5
-# Flat rows (row * 10 + col) of the nonzero transition entries in M (5, 10): the u OU
-# step (z_u, n_u), then for (v, w): p11, p12, p21, p22 on the state columns and l11,
-# l21, l22 on the noise columns, rows (v1, w1) = (1, 2) and (v2, w2) = (3, 4).
-_M_ROWS = np.array([0, 5, 11, 22, 13, 24, 31, 42, 33, 44, 16, 27, 36, 47, 38, 49])
-
-
-def _apply_H(H: FloatArray, z: FloatArray) -> FloatArray:
-    """gust (3, k) = H (3, 5, k) @ z (5, k), written out elementwise (batch-stable)."""
-    north = H[0, 0] * z[0] + H[0, 1] * z[1] + H[0, 3] * z[3]
-    east = H[1, 0] * z[0] + H[1, 1] * z[1] + H[1, 3] * z[3]
-    return np.stack((north, east, H[2, 2] * z[2] + H[2, 4] * z[4]))
+    P = np.empty((T.size, 2, 2))
+    _stationary_loop(np.ascontiguousarray(T).reshape(-1), P)
+    return P.reshape(T.shape + (2, 2))
 
 
 class Wind:
     """Mean wind plus Dryden turbulence for n aircraft, one random stream each.
 
-    Each step costs about ten numpy calls whatever n is; the parameters and filter
-    coefficients of an aircraft are recomputed only when its altitude or airspeed has
-    moved by more than ``config.recompute_tol`` (or dt changes). Normal deviates are
-    drawn ahead in blocks of ``block`` steps per aircraft; the block size does not
-    change the results.
+    A step is one compiled loop over aircraft calling :func:`dryden_step_k`; the
+    parameters and filter coefficients of an aircraft are recomputed only when its
+    altitude or airspeed has moved by more than ``config.recompute_tol`` (or dt
+    changes). Normal deviates are drawn ahead in blocks of ``block`` steps per
+    aircraft; the block size does not change the results.
 
     Args:
         n: number of aircraft.
@@ -402,6 +882,25 @@ class Wind:
             only, so its wind does not depend on the batch), or a single Generator
             shared by the batch (then every aircraft's wind depends on n).
         block: steps of noise drawn ahead per refill.
+
+    Compiled driver protocol (K substeps of every aircraft in one compiled call)::
+
+        wind.reserve(K)                          # Python, before the call
+        dp, st = wind.kernel_params, wind.state  # NamedTuples (live arrays)
+        noise, pos = wind.noise, wind.noise_pos  # fetch AFTER reserve (may reallocate)
+        # compiled: for substep j = 0..K-1, for every aircraft i (any order/thread):
+        dryden_step_next_k(dp, st, noise, pos, i, dt, h_i, Va_i, wind_i)
+        # == dryden_step_k(dp, st, i, dt, h_i, Va_i, noise[i, pos[i]], wind_i)
+        #    followed by pos[i] += 1; so substep j reads row noise[i, pos0[i] + j]
+
+    Rules: at most K steps of any aircraft per ``reserve(K)``; one aircraft's row of
+    ``st``, ``noise`` and ``pos`` is touched by one thread at a time (aircraft are
+    independent); resets (``reset``) happen in Python between calls; ``dt`` > 0
+    (``step`` checks it, the kernels do not). With per-aircraft streams each
+    aircraft's rows are used in draw order whatever the others do, so an aircraft may
+    also skip substeps; with a shared Generator every aircraft must take the same
+    number of steps (equal positions; ``reserve`` raises otherwise). Stepping every
+    aircraft once per substep gives, bit for bit, K calls of ``step``.
 
     Example:
         >>> import numpy as np
@@ -431,6 +930,7 @@ class Wind:
             raise ValueError(f"block={block} must be a positive integer")
         self._n = n
         self._config = DRYDEN_SIMULINK if config is None else config
+        self._dp = self._config.kernel_params
         self._block_len = int(block)
         if isinstance(rngs, np.random.Generator):
             self._rngs: list[np.random.Generator] | None = None
@@ -450,36 +950,13 @@ class Wind:
                     )
             self._rngs, self._rng_shared = rngs, None
 
-        # The einsum arrays have m = max(n, 2) columns (a zero dummy column when
-        # n == 1): with a single column einsum switches to a dot kernel that sums in
-        # another order, and aircraft i would not give the same bits alone as in a
-        # batch. For m >= 2 it sums over the short axis in order, elementwise.
-        m = self._m = max(n, 2)
         self._is_reset = False
-        self._mean_n = np.zeros((n, 3))
-        self._R = np.zeros((2, m))  # (cos, sin) of the gust-frame heading
-        self._R[0] = 1.0
+        self._st = _new_state(n)
         self._set_mean(mean_wind_n, np.arange(n))
-
-        self._X = np.zeros((2 * _NS, m))  # [z (5); noise (5)] per aircraft column
-        self._MH = np.zeros((_NS + 3, 2 * _NS, m))  # [z_next; gust_n] = MH @ X
-        self._MH_new = np.zeros_like(self._MH)  # rebuild buffer (zeros stay zero)
-        self._H = np.zeros((3, _NS, m))  # gust_n = H @ z, in use
-        self._H_new = np.zeros((3, _NS, m))  # rebuild buffer
-        self._Y = np.zeros((_NS + 3, m))
-        # parameters in use, L_u, L_v, L_w, sigma_u, v, w (real columns NaN until set)
-        self._params = np.stack(dryden_parameters(np.ones(m), self._config))
-        self._params[:, :n] = np.nan
-        self._ref = np.full((2, n), np.nan)  # h, Va at the last recomputation
-        self._thr = np.full((2, n), -1.0)  # recompute when |dev| > thr (-1: force)
-        self._dev = np.zeros((2, n))
-        self._stale = np.zeros((2, n), dtype=bool)
-        self._stale_m = np.zeros((2, m), dtype=bool)  # stale: any, altitude
-        self._hV = np.zeros((2, m))  # h, Va of the rebuild (dummy: 1, 0)
-        self._hV[0] = 1.0
-        self._dt: float | None = None
-        self._noise = np.zeros((m, self._block_len, _NS))  # [aircraft, step, 5]
-        self._k = self._block_len  # next row of _noise to use; == block: refill
+        # noise[i, pos[i]:] are aircraft i's drawn, unread rows (pos == cap: none)
+        cap = self._block_len if self._config.turbulence else 0
+        self._noise = np.zeros((n, cap, NOISE_PER_STEP))
+        self._pos = np.full(n, cap, dtype=np.int64)
 
     # ------------------------------------------------------------------ accessors
     @property
@@ -493,29 +970,50 @@ class Wind:
         return self._config
 
     @property
+    def kernel_params(self) -> DrydenKernelParams:
+        """The kernels' ``dp`` argument (``config.kernel_params``)."""
+        return self._dp
+
+    @property
+    def state(self) -> DrydenState:
+        """The live per-aircraft state arrays (the kernels' ``st``; not a copy)."""
+        return self._st
+
+    @property
+    def noise(self) -> FloatArray:
+        """(n, cap, 5) pre-drawn normals, live; reallocated by ``reserve``."""
+        return self._noise
+
+    @property
+    def noise_pos(self) -> NDArray[np.int64]:
+        """(n,) int64 next unread row of ``noise`` per aircraft, live."""
+        return self._pos
+
+    @property
     def mean_wind_n(self) -> FloatArray:
         """(n, 3) mean wind in NED, m/s (copy)."""
-        return self._mean_n.copy()
+        return self._st.mean_n.copy()
 
     @property
     def gust_n(self) -> FloatArray:
         """(n, 3) turbulence part of the current wind in NED, m/s (copy)."""
-        return self._Y[_NS:, : self._n].T.copy()
+        return self._st.gust_n.copy()
 
     @property
     def wind_n(self) -> FloatArray:
         """(n, 3) current total wind in NED, m/s (new array)."""
-        return np.add(self._mean_n, self._Y[_NS:, : self._n].T)
+        return np.add(self._st.mean_n, self._st.gust_n)
 
     @property
     def params(self) -> DrydenParams:
         """Parameters in use per aircraft, (n,) each (NaN before the first step)."""
-        return DrydenParams(*self._params[:, : self._n].copy())
+        st = self._st
+        return DrydenParams(*np.concatenate((st.L, st.sigma), axis=1).T.copy())
 
     @property
     def R_g_n(self) -> FloatArray:
         """(n, 3, 3) rotation from the gust frame to NED."""
-        c, s = self._R
+        c, s = self._st.cos_g, self._st.sin_g
         R = np.zeros((self._n, 3, 3))
         R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
         return R
@@ -575,13 +1073,7 @@ class Wind:
             return self.wind_n
         if self._config.turbulence:
             self._draw_start(idx, reseeded=rngs is not None)
-            p = np.stack(dryden_parameters(h[idx], self._config))
-            self._params[:, idx] = p
-            H = _build_H(p[3:], self._R[:, idx])
-            self._Y[_NS:, idx] = _apply_H(H, self._X[:_NS, idx])
-        self._ref[0, idx] = h[idx]
-        self._ref[1, idx] = Va[idx]
-        self._thr[:, idx] = -1.0  # coefficients for dt are built at the next step
+        _reset_loop(self._dp, self._st, idx.astype(np.int64), h, Va)
         return self.wind_n
 
     def step(self, dt: float, h: ArrayLike, Va: ArrayLike) -> FloatArray:
@@ -598,31 +1090,47 @@ class Wind:
         if not self._is_reset:
             raise RuntimeError("Wind.step called before Wind.reset")
         if not self._config.turbulence:
-            return self._mean_n.copy()
+            return self._st.mean_n.copy()
         h = np.asarray(h, dtype=np.float64)
         Va = np.asarray(Va, dtype=np.float64)
         if h.shape != (self._n,) or Va.shape != (self._n,):
             h, Va = self._as_n(h, "h"), self._as_n(Va, "Va")
-        if dt != self._dt:
-            if not dt > 0.0:
-                raise ValueError(f"dt={dt} s must be > 0")
-            self._dt = float(dt)
-            self._thr.fill(-1.0)
-        # which aircraft have moved far enough to need new coefficients
-        dev = self._dev
-        np.subtract(h, self._ref[0], out=dev[0])
-        np.subtract(Va, self._ref[1], out=dev[1])
-        np.abs(dev, out=dev)
-        if np.count_nonzero(np.greater(dev, self._thr, out=self._stale)):
-            self._update(h, Va)
-        if self._k == self._block_len:
-            self._refill()
-        X, Y = self._X, self._Y
-        X[_NS:] = self._noise[:, self._k, :].T
-        self._k += 1
-        np.einsum("ijn,jn->in", self._MH, X, out=Y)
-        X[:_NS] = Y[:_NS]
-        return np.add(self._mean_n, Y[_NS:, : self._n].T)
+        if not dt > 0.0:
+            raise ValueError(f"dt={dt} s must be > 0")
+        self.reserve(1)
+        wind_n = np.empty((self._n, 3))
+        _step_loop(
+            self._dp,
+            self._st,
+            self._noise,
+            self._pos,
+            float(dt),
+            np.ascontiguousarray(h),
+            np.ascontiguousarray(Va),
+            wind_n,
+        )
+        return wind_n
+
+    def reserve(self, k: int) -> None:
+        """Make sure every aircraft has at least k drawn, unread noise rows.
+
+        Refills in Python, one draw per aircraft stream that runs short (its unread
+        rows move to the front of its buffer and new rows follow them, so each stream
+        is used strictly in draw order), or one block draw of the shared Generator.
+        May reallocate ``noise`` (fetch it after this call); resets ``noise_pos`` of
+        the refilled aircraft in place. No-op with turbulence off.
+        """
+        if int(k) != k or k < 0:
+            raise ValueError(f"k={k} must be an integer >= 0")
+        k = int(k)
+        if not self._config.turbulence:
+            return
+        if self._noise.shape[1] - int(self._pos.max()) >= k:
+            return
+        if self._rng_shared is not None:
+            self._refill_shared(k)
+        else:
+            self._refill_streams(k)
 
     # ------------------------------------------------------------------ internals
     def _as_n(self, v: ArrayLike, name: str) -> FloatArray:
@@ -643,114 +1151,76 @@ class Wind:
             )
         if not np.all(np.isfinite(m)):
             raise ValueError("non-finite value in mean_wind_n")
-        m = np.broadcast_to(m, (self._n, 3))[idx]
-        self._mean_n[idx] = m
-        heading = self._config.component_heading
-        if heading is None:
-            hor = np.hypot(m[:, 0], m[:, 1])
-            safe = hor > 0.0
-            c = np.where(safe, m[:, 0] / np.where(safe, hor, 1.0), 1.0)
-            s = np.where(safe, m[:, 1] / np.where(safe, hor, 1.0), 0.0)
-        else:
-            c, s = math.cos(heading), math.sin(heading)
-        self._R[0, idx], self._R[1, idx] = c, s
-        if self._is_reset:
-            self._thr[:, idx] = -1.0  # new output matrix at the next step
+        m = np.ascontiguousarray(np.broadcast_to(m, (self._n, 3)))
+        _set_mean_loop(self._dp, self._st, idx.astype(np.int64), m)
 
-    def _refill(self) -> None:
-        """Draw the next block of normals, one loop over aircraft per block."""
-        if self._rng_shared is not None:
-            self._rng_shared.standard_normal(out=self._noise[: self._n])
-        else:
+    def _refill_streams(self, k: int) -> None:
+        """Per-aircraft streams: top up every aircraft with fewer than k unread rows."""
+        noise, pos = self._noise, self._pos
+        cap = noise.shape[1]
+        if k > cap:  # grow: every aircraft's unread rows move to a larger buffer
+            new = np.empty((self._n, k, NOISE_PER_STEP))
             for i, g in enumerate(self._rngs):
-                g.standard_normal(out=self._noise[i])
-        self._k = 0
+                r = cap - pos[i]
+                new[i, :r] = noise[i, pos[i] :]
+                g.standard_normal(out=new[i, r:])
+            self._noise = new
+            pos.fill(0)
+            return
+        for i in np.flatnonzero(cap - pos < k):
+            r = cap - pos[i]
+            row = noise[i]
+            row[:r] = row[pos[i] :].copy()
+            self._rngs[i].standard_normal(out=row[r:])
+            pos[i] = 0
+
+    def _refill_shared(self, k: int) -> None:
+        """Shared Generator: draw whole (n, block, 5) blocks, as many as needed.
+
+        The batch consumes the shared stream block by block in lockstep (all
+        positions equal), so each block is drawn exactly as a step-by-step run would.
+        """
+        noise, pos = self._noise, self._pos
+        p = int(pos[0])
+        if np.any(pos != p):
+            raise RuntimeError(
+                "shared-Generator mode needs every aircraft stepped in lockstep "
+                "(all noise_pos equal)"
+            )
+        n, B, cap = self._n, self._block_len, noise.shape[1]
+        r = cap - p
+        m = -(-(k - r) // B)  # blocks to draw
+        if r == 0 and m * B == cap:
+            self._rng_shared.standard_normal(out=noise)
+        else:
+            new = np.empty((n, r + m * B, NOISE_PER_STEP))
+            new[:, :r] = noise[:, p:]
+            blocks = self._rng_shared.standard_normal((m, n, B, NOISE_PER_STEP))
+            for b in range(m):
+                new[:, r + b * B : r + (b + 1) * B] = blocks[b]
+            self._noise = new
+        pos.fill(0)
 
     def _draw_start(self, idx: NDArray[np.intp], reseeded: bool) -> None:
         """Draw z0 ~ N(0, I) for aircraft idx, keeping each stream in use order.
 
         A stream's normals are used strictly in the order drawn (z0, then 5 per step),
         so an aircraft's wind does not depend on the block size or on where in the
-        block it was reset: z0 takes the next unused pre-drawn row, the rest of that
-        aircraft's block moves up one row and one new row is drawn at its end. A new
-        stream (``reseeded``) instead gives z0 and then refills the rest of the block.
+        block it was reset: z0 is the aircraft's next unread row (or a fresh draw when
+        it has none). A new stream (``reseeded``) gives z0 and its buffered rows of the
+        old stream are dropped.
         """
-        k, B = self._k, self._block_len
+        z = self._st.z
         if self._rng_shared is not None:  # batch-dependent anyway: keep it simple
-            self._X[:_NS, idx] = self._rng_shared.standard_normal((_NS, idx.size))
+            z[idx] = self._rng_shared.standard_normal((NOISE_PER_STEP, idx.size)).T
             return
+        noise, pos = self._noise, self._pos
+        cap = noise.shape[1]
         for i in idx:
-            g, row = self._rngs[i], self._noise[i]
-            if k == B:  # block used up; the refill comes next
-                self._X[:_NS, i] = g.standard_normal(_NS)
-            elif reseeded:
-                self._X[:_NS, i] = g.standard_normal(_NS)
-                g.standard_normal(out=row[k:])
+            if reseeded or pos[i] == cap:
+                z[i] = self._rngs[i].standard_normal(NOISE_PER_STEP)
+                if reseeded:
+                    pos[i] = cap
             else:
-                self._X[:_NS, i] = row[k]
-                row[k:-1] = row[k + 1 :].copy()
-                g.standard_normal(out=row[-1])
-
-    def _update(self, h: FloatArray, Va: FloatArray) -> None:
-        """Rebuild parameters and exact transition of the stale aircraft (self._stale).
-
-        Computed for every column, then committed where stale: no fancy indexing, and
-        each aircraft's numbers are elementwise and depend on its own history only.
-        L, sigma and H change only where the altitude moved, the transition wherever
-        the altitude or the airspeed did.
-        """
-        cfg, n = self._config, self._n
-        stale, stale_h = self._stale_m  # (m,) each; dummy column False
-        np.any(self._stale, axis=0, out=stale[:n])
-        hV = self._hV
-        hV[0, :n] = h
-        np.maximum(Va, 0.0, out=hV[1, :n])
-        if np.count_nonzero(self._stale[0]):  # altitude moved: new L, sigma and H
-            stale_h[:n] = self._stale[0]
-            p = np.stack(dryden_parameters(hV[0], cfg))  # (6, m)
-            np.copyto(self._params, p, where=stale_h)
-            H = _build_H(p[3:], self._R, out=self._H_new)
-            np.copyto(self._H, H, where=stale_h)
-            sh = stale_h[:n]
-            np.copyto(self._ref[0], h, where=sh)
-            thr_h = (
-                np.inf
-                if cfg.fixed
-                else cfg.recompute_tol * np.maximum(np.abs(h), cfg.h_min)
-            )
-            np.copyto(self._thr[0], thr_h, where=sh)
-        a = (hV[1] * self._dt) / self._params[:3]  # (3, m): V dt / L for u, v, w
-        MH = self._MH_new
-        M = MH[:_NS]
-        e_u = np.exp(-a[0])
-        g_u = np.sqrt(-np.expm1(-2.0 * a[0]))
-        # one scatter into the (flattened) transition: see _M_ROWS
-        MH.reshape(-1, self._m)[_M_ROWS] = np.concatenate(
-            (e_u[None], g_u[None], *_double_pole_normalized(a[1:]))
-        )
-        np.einsum("ikm,kjm->ijm", self._H, M, out=MH[_NS:])
-        np.copyto(self._MH, MH, where=stale)
-        sn = stale[:n]
-        np.copyto(self._ref[1], Va, where=sn)
-        thr_V = cfg.recompute_tol * np.maximum(hV[1, :n], 1.0)
-        np.copyto(self._thr[1], thr_V, where=sn)
-
-
-def _build_H(
-    sigma: FloatArray, R: FloatArray, out: FloatArray | None = None
-) -> FloatArray:
-    """Output matrix H (3, 5, k) with gust_n = H @ z, from sigma (3, k) and R (2, k).
-
-    Gust frame: u = su z_u, v = sv/2 (z_v1 + sqrt3 z_v2), w = sw/2 (z_w1 + sqrt3 z_w2);
-    then north = c u - s v, east = s u + c v, down = w.
-    """
-    su, sv, sw = sigma
-    c, s = R
-    H = np.zeros((3, _NS, su.shape[-1])) if out is None else out
-    H[0, 0], H[1, 0] = c * su, s * su
-    hv = 0.5 * sv
-    H[0, 1], H[1, 1] = -s * hv, c * hv
-    hv = hv * _SQRT3
-    H[0, 3], H[1, 3] = -s * hv, c * hv
-    H[2, 2], H[2, 4] = 0.5 * sw, (0.5 * _SQRT3) * sw
-    return H
+                z[i] = noise[i, pos[i]]
+                pos[i] += 1
