@@ -9,7 +9,7 @@ keeps that direction as its target and makes it flyable:
 * the roll about x is replaced by the bank mu from the required specific force, filtered
   (§6.8), which also gives mu_dot;
 * q_nr comes from R_r^n = [x_r y_r z_r] by Shepperd's method
-  (``rotations.quat_from_matrix``), kept sign-continuous;
+  (``rotations.quat_from_matrix_k``), kept sign-continuous;
 * w_nr^r = R_n^r (chi_dot e3 + gamma_dot y_h + mu_dot x_r), exact for the
   R_r^n = R_z(chi) R_y(gamma) R_x(mu) construction; w_nr^r_dot from the §6.8 filter on
   it, clipped.
@@ -18,26 +18,36 @@ Frames as in :mod:`uav_subsume_env.guidance.tasks`; r is the reference frame. Th
 (chi_r, gamma_r, mu filter, turn side) initialises from the current x_w on the first
 call after a reset, wings level. With ``config.paper_literal`` q_nd, w_nd_d and the
 filtered w_nd_d_dot pass straight through.
+
+Compiled kernel (one aircraft, allocates nothing): :func:`governor_step_k` on
+``ReferenceGovernor.params`` (:class:`~uav_subsume_env.guidance.tasks.GovernorParams`)
+and ``.kstate`` (:class:`GovernorKernelState`), writing a :class:`Reference` of n-first
+arrays at row i. :class:`ReferenceGovernor` is the batched wrapper.
 """
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from uav_subsume_env.rotations import quat_make_continuous
+from uav_subsume_env.rotations import (
+    quat_from_matrix_k,
+    quat_make_continuous_k,
+    quat_rotate,
+    quat_rotate_k,
+)
 
-from .filters import FilterState, filter_step
+from .filters import FilterState, filter_coefficients_k, filter_step_k, filter_update
 from .subsumption import GuidanceOutput
-from .tasks import GuidanceConfig, GuidanceInput, _cols, _cross, _stack, _vnorm
+from .tasks import GuidanceConfig, GuidanceInput
 
-__all__ = ["Reference", "ReferenceGovernor"]
+__all__ = ["Reference", "ReferenceGovernor", "GovernorKernelState", "governor_step_k"]
 
 FloatArray = NDArray[np.float64]
-_E1 = np.array([1.0, 0.0, 0.0])
-_E3 = np.array([0.0, 0.0, 1.0])
 
 
 class Reference(NamedTuple):
@@ -74,41 +84,261 @@ class Reference(NamedTuple):
         """Alias of ``w_nr_r_dot``."""
         return self.w_nr_r_dot
 
-
-def _qrot(q: tuple, v: tuple) -> tuple:
-    """``quat_rotate(q, v)`` on component tuples (same operations as np.cross)."""
-    eps = q[1:]
-    t = tuple(2.0 * c for c in _cross(eps, v))
-    u = _cross(eps, t)
-    return tuple((v[i] + q[0] * t[i]) + u[i] for i in range(3))
+    @classmethod
+    def empty(cls, n: int) -> Reference:
+        """Output arrays for n aircraft."""
+        z = np.zeros
+        return cls(z((n, 4)), z((n, 3)), z((n, 3)), z(n), z(n), z(n))
 
 
-def _shepperd(x: tuple, y: tuple, z: tuple) -> FloatArray:
-    """``quat_from_matrix`` of R = [x y z] (columns), (n, 4)."""
-    m00, m11, m22 = x[0], y[1], z[2]
-    r21_12, r02_20, r10_01 = y[2] - z[1], z[0] - x[2], x[1] - y[0]
-    r01p, r02p, r12p = y[0] + x[1], z[0] + x[2], z[1] + y[2]
-    tr = m00 + m11 + m22
-    cand = np.array(
-        (
-            1.0 + tr, r21_12, r02_20, r10_01,
-            r21_12, 1.0 + m00 - m11 - m22, r01p, r02p,
-            r02_20, r01p, 1.0 - m00 + m11 - m22, r12p,
-            r10_01, r02p, r12p, 1.0 - m00 - m11 + m22,
+class GovernorKernelState(NamedTuple):
+    """The governor's state, n-first arrays updated in place by the kernel.
+
+    Attributes:
+        chi, gamma: (n,) reference course and flight-path angle [rad].
+        turn: (n,) last turn side, +1 right, -1 left, 0 none.
+        mu_cmd: (n,) last unfiltered bank command [rad].
+        mu_x, mu_x_dot: (n, 1) bank filter; mu_init (n,) bool.
+        w_x, w_x_dot: (n, 3) filter on w_nr_r; w_init (n,) bool.
+        q_prev: (n, 4) previous q_nr.
+        init: (n,) bool, (re)initialise from x_w on the next step.
+        work_R: (n, 3, 3) scratch; work_v: (n, 3, 3) scratch vectors.
+    """
+
+    chi: FloatArray
+    gamma: FloatArray
+    turn: FloatArray
+    mu_cmd: FloatArray
+    mu_x: FloatArray
+    mu_x_dot: FloatArray
+    mu_init: NDArray[np.bool_]
+    w_x: FloatArray
+    w_x_dot: FloatArray
+    w_init: NDArray[np.bool_]
+    q_prev: FloatArray
+    init: NDArray[np.bool_]
+    work_R: FloatArray
+    work_v: FloatArray
+
+    @classmethod
+    def fresh(cls, n: int) -> GovernorKernelState:
+        """The state of a new governor: everything starts on the first call."""
+        z = np.zeros
+        return cls(
+            z(n),
+            z(n),
+            z(n),
+            z(n),
+            z((n, 1)),
+            z((n, 1)),
+            z(n, bool),
+            z((n, 3)),
+            z((n, 3)),
+            np.ones(n, bool),
+            z((n, 4)),
+            np.ones(n, bool),
+            z((n, 3, 3)),
+            z((n, 3, 3)),
         )
-    ).reshape(4, 4, -1)  # fmt: skip
-    k = np.argmax(np.array((tr, m00, m11, m22)), axis=0)
-    q = cand[k, :, np.arange(len(k))]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0.0, -q, q)
 
 
-def _wrap(a: FloatArray) -> FloatArray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+@njit(cache=True)
+def _wrap(a):
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def _clip(x, lo, hi):
+    return min(max(x, lo), hi)
+
+
+@njit(cache=True)
+def _sign(x):
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+@njit(cache=True)
+def governor_step_k(gvp, gs, i, dt, Va, x_w_n, q_nd, w_nd_d, w_nd_d_dot, ref):
+    """One governor step of aircraft i (PHYSICS §5.6).
+
+    Args:
+        gvp: :class:`~uav_subsume_env.guidance.tasks.GovernorParams`.
+        gs: :class:`GovernorKernelState` (updated at row i).
+        i: aircraft.
+        dt: step [s].
+        Va: airspeed [m/s].
+        x_w_n: (3,) wind-frame x axis.
+        q_nd: (4,) desired attitude; w_nd_d, w_nd_d_dot: (3,) its rate and derivative.
+        ref: :class:`Reference` of n-first arrays, written at row i.
+    """
+    x_d = gs.work_v[i, 0]
+    x_d[0], x_d[1], x_d[2] = 1.0, 0.0, 0.0
+    quat_rotate_k(q_nd, x_d, x_d)  # 1. target direction x_d = R_d^n e1
+    xN, xE, xD = x_d[0], x_d[1], x_d[2]
+    if gvp.paper_literal:
+        for k in range(4):
+            ref.q_nr[i, k] = q_nd[k]
+        for k in range(3):
+            ref.w_nr_r[i, k] = w_nd_d[k]
+            ref.w_nr_r_dot[i, k] = w_nd_d_dot[k]
+        ref.chi[i] = math.atan2(xE, xN)
+        ref.gamma[i] = math.asin(_clip(-xD, -1.0, 1.0))
+        ref.mu[i] = 0.0
+        gs.init[i] = False
+        return
+    g_max = gvp.gamma_max
+    Va = max(Va, gvp.Va_min)
+    ini = gs.init[i]
+    if ini:  # 6. initialise from the current x_w
+        nxw = max(
+            math.sqrt(x_w_n[0] * x_w_n[0] + x_w_n[1] * x_w_n[1] + x_w_n[2] * x_w_n[2]),
+            1e-12,
+        )
+        chi_r = math.atan2(x_w_n[1] / nxw, x_w_n[0] / nxw)
+        gam_r = _clip(math.asin(_clip(-(x_w_n[2] / nxw), -1.0, 1.0)), -g_max, g_max)
+    else:
+        chi_r, gam_r = gs.chi[i], gs.gamma[i]
+    chi_d = math.atan2(xE, xN)
+    gam_d = _clip(math.asin(_clip(-xD, -1.0, 1.0)), -g_max, g_max)
+    # feedforward: x_d_dot = (R_d^n w_nd^d) x x_d
+    w_n = gs.work_v[i, 1]
+    quat_rotate_k(q_nd, w_nd_d, w_n)
+    xd0 = w_n[1] * xD - w_n[2] * xE
+    xd1 = w_n[2] * xN - w_n[0] * xD
+    xd2 = w_n[0] * xE - w_n[1] * xN
+    hor2 = max(xN * xN + xE * xE, 1e-6)
+    chi_dot_ff = (xN * xd1 - xE * xd0) / hor2
+    gam_dot_ff = -xd2 / math.sqrt(hor2)
+
+    # 2. rates, course and flight path separately (no split-S)
+    dchi = _wrap(chi_d - chi_r)
+    turn = gs.turn[i]
+    if abs(dchi) > gvp.reversal_angle and turn != 0.0 and _sign(dchi) != turn:
+        dchi = dchi + 2.0 * math.pi * turn  # keep the turn side
+    if abs(dchi) > 1e-9:
+        turn = _sign(dchi)
+    Om = gvp.turn_rate_limit_accel / Va
+    chi_dot = _clip(chi_dot_ff + gvp.k_chi * dchi, -Om, Om)
+    gam_dot = _clip(gam_dot_ff + gvp.k_gamma * (gam_d - gam_r), -Om, Om)
+    # |gamma_r| <= gamma_max exactly, and gam_dot is the rate actually flown
+    gam_dot = _clip(gam_dot, (-g_max - gam_r) / dt, (g_max - gam_r) / dt)
+    chi_r = _wrap(chi_r + chi_dot * dt)  # 6. integrate
+    gam_r = _clip(gam_r + gam_dot * dt, -g_max, g_max)
+
+    # 3. reference axes
+    cg, sg = math.cos(gam_r), math.sin(gam_r)
+    cc, sc = math.cos(chi_r), math.sin(chi_r)
+    x0, x1, x2 = cg * cc, cg * sc, -sg  # x_r
+    y0, y1, y2 = -sc, cc, 0.0  # y_h
+    z0, z1, z2 = x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0  # z_h
+    # 4. bank from the required specific force
+    cdc = chi_dot * cg
+    g = gvp.g
+    f0 = Va * (cdc * y0 - gam_dot * z0) - g * (0.0 - x0 * x2)
+    f1 = Va * (cdc * y1 - gam_dot * z1) - g * (0.0 - x1 * x2)
+    f2 = Va * (cdc * y2 - gam_dot * z2) - g * (1.0 - x2 * x2)
+    fy = (f0 * y0 + f1 * y1) + f2 * y2
+    fz = (f0 * z0 + f1 * z1) + f2 * z2
+    mu = _clip(math.atan2(fy, -fz), -gvp.mu_max, gvp.mu_max)
+    if math.sqrt(f0 * f0 + f1 * f1 + f2 * f2) < gvp.f_min:
+        mu = gs.mu_cmd[i]
+    coef = filter_coefficients_k(
+        gvp.mu_filter_omega, dt, gvp.filter_zeta, gvp.filter_semi_implicit
+    )
+    mu_f, mu_dot = filter_update(
+        gs.mu_x[i, 0], gs.mu_x_dot[i, 0], mu, gs.mu_init[i], coef
+    )  # §6.8, omega_f = 5
+    gs.mu_x[i, 0], gs.mu_x_dot[i, 0] = mu_f, mu_dot
+    gs.mu_init[i] = False
+    cm, sm = math.cos(mu_f), math.sin(mu_f)
+    zr0, zr1, zr2 = cm * z0 - sm * y0, cm * z1 - sm * y1, cm * z2 - sm * y2  # z_r
+    yr0, yr1, yr2 = zr1 * x2 - zr2 * x1, zr2 * x0 - zr0 * x2, zr0 * x1 - zr1 * x0  # y_r
+    # 5. q_nr by Shepperd's method from R_r^n = [x_r y_r z_r], sign-continuous
+    R = gs.work_R[i]
+    R[0, 0], R[1, 0], R[2, 0] = x0, x1, x2
+    R[0, 1], R[1, 1], R[2, 1] = yr0, yr1, yr2
+    R[0, 2], R[1, 2], R[2, 2] = zr0, zr1, zr2
+    q_nr = ref.q_nr[i]
+    quat_from_matrix_k(R, q_nr)
+    if not ini:
+        quat_make_continuous_k(q_nr, gs.q_prev[i], q_nr)
+    # w_nr^n = chi_dot e3 + gamma_dot y_h + mu_dot x_r;  w_nr^r = R_n^r w_nr^n
+    wn0 = (chi_dot * 0.0 + gam_dot * y0) + mu_dot * x0
+    wn1 = (chi_dot * 0.0 + gam_dot * y1) + mu_dot * x1
+    wn2 = (chi_dot * 1.0 + gam_dot * y2) + mu_dot * x2
+    w_nr_r = ref.w_nr_r[i]
+    w_nr_r[0] = (x0 * wn0 + x1 * wn1) + x2 * wn2
+    w_nr_r[1] = (yr0 * wn0 + yr1 * wn1) + yr2 * wn2
+    w_nr_r[2] = (zr0 * wn0 + zr1 * wn1) + zr2 * wn2
+    coef = filter_coefficients_k(
+        gvp.w_dot_filter_omega, dt, gvp.filter_zeta, gvp.filter_semi_implicit
+    )
+    w_x_dot = gs.w_x_dot[i]
+    filter_step_k(gs.w_x[i], w_x_dot, gs.w_init[i], w_nr_r, coef)
+    gs.w_init[i] = False
+    for k in range(3):
+        ref.w_nr_r_dot[i, k] = _clip(w_x_dot[k], -gvp.w_dot_max, gvp.w_dot_max)
+    gs.chi[i], gs.gamma[i], gs.turn[i], gs.mu_cmd[i] = chi_r, gam_r, turn, mu
+    for k in range(4):
+        gs.q_prev[i, k] = q_nr[k]
+    gs.init[i] = False
+    ref.chi[i], ref.gamma[i], ref.mu[i] = chi_r, gam_r, mu_f
+
+
+@njit(cache=True)
+def _governor_loop(gvp, gs, dt, Va, x_w_n, q_nd, w_nd_d, w_nd_d_dot, ref):
+    for i in range(q_nd.shape[0]):
+        governor_step_k(
+            gvp, gs, i, dt, Va[i], x_w_n[i], q_nd[i], w_nd_d[i], w_nd_d_dot[i], ref
+        )
+
+
+def _copy(a: ArrayLike, shape: tuple[int, ...], dtype: type = np.float64) -> NDArray:
+    return np.array(np.broadcast_to(np.asarray(a, dtype), shape), dtype)
+
+
+def _state_array(name: str, doc: str) -> property:
+    """A :class:`ReferenceGovernor` attribute reading / writing ``kstate.<name>``."""
+
+    def get(self: ReferenceGovernor) -> NDArray:
+        return getattr(self.kstate, name).copy()
+
+    def put(self: ReferenceGovernor, value: ArrayLike) -> None:
+        cur = getattr(self.kstate, name)
+        self.kstate = self.kstate._replace(**{name: _copy(value, cur.shape, cur.dtype)})
+
+    return property(get, put, doc=doc)
+
+
+def _state_filter(prefix: str, doc: str) -> property:
+    """A :class:`FilterState` attribute over ``kstate.<prefix>_x / _x_dot / _init``."""
+
+    def get(self: ReferenceGovernor) -> FilterState:
+        ks = self.kstate
+        return FilterState(
+            *(getattr(ks, f"{prefix}_{k}").copy() for k in ("x", "x_dot", "init"))
+        )
+
+    def put(self: ReferenceGovernor, value: FilterState) -> None:
+        x = getattr(self.kstate, f"{prefix}_x")
+        self.kstate = self.kstate._replace(
+            **{
+                f"{prefix}_x": _copy(value.x, x.shape),
+                f"{prefix}_x_dot": _copy(value.x_dot, x.shape),
+                f"{prefix}_init": _copy(value.init, x.shape[:1], np.bool_),
+            }
+        )
+
+    return property(get, put, doc=doc)
 
 
 class ReferenceGovernor:
     """Batched reference governor (PHYSICS §5.6) for n aircraft.
+
+    The state lives in :attr:`kstate` (:class:`GovernorKernelState`); the attributes
+    ``chi``, ``gamma``, ``turn``, ``mu_cmd``, ``q_prev``, ``init`` and the filters
+    ``mu_filt``, ``w_filt`` (:class:`FilterState`) read copies of it and write into
+    it. :attr:`params` and :attr:`kstate` are what :func:`governor_step_k` takes.
 
     Args:
         config: guidance config (its ``governor`` gains, ``paper_literal``, filters).
@@ -119,29 +349,29 @@ class ReferenceGovernor:
         if not isinstance(config, GuidanceConfig):
             raise ValueError("config must be a GuidanceConfig")
         self.config, self.n = config, int(n)
-        self.chi = np.zeros(n)
-        self.gamma = np.zeros(n)
-        self.turn = np.zeros(n)  # last turn side, +1 right, -1 left, 0 none
-        self.mu_cmd = np.zeros(n)
-        self.mu_filt = FilterState(
-            np.zeros((n, 1)), np.zeros((n, 1)), np.zeros(n, bool)
-        )
-        self.w_filt = FilterState.zeros((n,), 3)
-        self.q_prev = np.zeros((n, 4))
-        self.init = np.ones(n, bool)
+        self.params = config.governor_params
+        self.kstate = GovernorKernelState.fresh(self.n)
+
+    chi = _state_array("chi", "(n,) reference course [rad]")
+    gamma = _state_array("gamma", "(n,) reference flight-path angle [rad]")
+    turn = _state_array("turn", "(n,) last turn side, +1 right, -1 left, 0 none")
+    mu_cmd = _state_array("mu_cmd", "(n,) last unfiltered bank command [rad]")
+    q_prev = _state_array("q_prev", "(n, 4) previous q_nr")
+    init = _state_array("init", "(n,) bool, initialise on the next call")
+    mu_filt = _state_filter("mu", "bank filter, x (n, 1)")
+    w_filt = _state_filter("w", "filter on w_nr_r, x (n, 3)")
 
     def reset(self, mask: ArrayLike | None = None) -> None:
         """Re-initialise aircraft (all, or where ``mask`` (n,)) on the next call."""
         m = np.ones(self.n, bool) if mask is None else np.asarray(mask, bool)
-        self.init = self.init | m
-        self.turn = np.where(m, 0.0, self.turn)
-        self.mu_cmd = np.where(m, 0.0, self.mu_cmd)
-        self.mu_filt = FilterState(
-            np.where(m[:, None], 0.0, self.mu_filt.x),
-            np.where(m[:, None], 0.0, self.mu_filt.x_dot),
-            self.mu_filt.init & ~m,
-        )
-        self.w_filt = self.w_filt._replace(init=self.w_filt.init | m)
+        ks = self.kstate
+        ks.init[m] = True
+        ks.turn[m] = 0.0
+        ks.mu_cmd[m] = 0.0
+        ks.mu_x[m] = 0.0
+        ks.mu_x_dot[m] = 0.0
+        ks.mu_init[m] = False
+        ks.w_init[m] = True
 
     def __call__(self, out: GuidanceOutput, inp: GuidanceInput) -> Reference:
         """One governor step.
@@ -153,117 +383,25 @@ class ReferenceGovernor:
         Returns:
             :class:`Reference`.
         """
-        cfg, gc = self.config, self.config.governor
-        dt = float(inp.dt)
-        q_nd, w_nd_d = np.asarray(out.q_nd), np.asarray(out.w_nd_d)
-        qd = _cols(q_nd)
-        x_d = _qrot(qd, (1.0, 0.0, 0.0))  # 1. target direction x_d = R_d^n e1
-        if cfg.paper_literal:
-            chi_d = np.arctan2(x_d[1], x_d[0])
-            gam_d = np.arcsin(np.clip(-x_d[2], -1.0, 1.0))
-            self.init = np.zeros(self.n, bool)
-            return Reference(
-                q_nd, w_nd_d, np.asarray(out.w_nd_d_dot), chi_d, gam_d, np.zeros(self.n)
-            )
-        Va = np.maximum(np.asarray(inp.Va, np.float64), gc.Va_min)
-        # 6. initialise from the current x_w
-        xw = _cols(np.asarray(inp.x_w_n, np.float64))
-        nxw = np.maximum(_vnorm(xw), 1e-12)
-        ini = self.init
-        if ini.any():
-            chi_r = np.where(ini, np.arctan2(xw[1] / nxw, xw[0] / nxw), self.chi)
-            gam_r = np.where(
-                ini,
-                np.clip(
-                    np.arcsin(np.clip(-(xw[2] / nxw), -1, 1)),
-                    -gc.gamma_max,
-                    gc.gamma_max,
-                ),
-                self.gamma,
-            )
-        else:
-            chi_r, gam_r = self.chi, self.gamma
+        n = self.n
+        ref = Reference.empty(n)
+        _governor_loop(
+            self.params,
+            self.kstate,
+            float(inp.dt),
+            _copy(inp.Va, (n,)),
+            _copy(inp.x_w_n, (n, 3)),
+            _copy(out.q_nd, (n, 4)),
+            _copy(out.w_nd_d, (n, 3)),
+            _copy(out.w_nd_d_dot, (n, 3)),
+            ref,
+        )
+        return ref
 
-        xN, xE, xD = x_d
-        chi_d = np.arctan2(xE, xN)
-        gam_d = np.clip(np.arcsin(np.clip(-xD, -1.0, 1.0)), -gc.gamma_max, gc.gamma_max)
-        # feedforward: x_d_dot = (R_d^n w_nd^d) x x_d
-        xdot = _cross(_qrot(qd, _cols(w_nd_d)), x_d)
-        hor2 = np.maximum(xN * xN + xE * xE, 1e-6)
-        chi_dot_ff = (xN * xdot[1] - xE * xdot[0]) / hor2
-        gam_dot_ff = -xdot[2] / np.sqrt(hor2)
 
-        # 2. rates, course and flight path separately (no split-S)
-        dchi = _wrap(chi_d - chi_r)
-        flip = (
-            (np.abs(dchi) > gc.reversal_angle)
-            & (self.turn != 0.0)
-            & (np.sign(dchi) != self.turn)
-        )
-        dchi = np.where(
-            flip, dchi + 2.0 * np.pi * self.turn, dchi
-        )  # keep the turn side
-        turn = np.where(np.abs(dchi) > 1e-9, np.sign(dchi), self.turn)
-        Om = gc.turn_rate_limit_accel / Va
-        chi_dot = np.clip(chi_dot_ff + gc.k_chi * dchi, -Om, Om)
-        gam_dot = np.clip(gam_dot_ff + gc.k_gamma * (gam_d - gam_r), -Om, Om)
-        # |gamma_r| <= gamma_max exactly, and gam_dot is the rate actually flown
-        gam_dot = np.clip(
-            gam_dot, (-gc.gamma_max - gam_r) / dt, (gc.gamma_max - gam_r) / dt
-        )
-        chi_r = _wrap(chi_r + chi_dot * dt)  # 6. integrate
-        gam_r = np.clip(gam_r + gam_dot * dt, -gc.gamma_max, gc.gamma_max)
-
-        # 3. reference axes
-        cg, sg, cc, sc = np.cos(gam_r), np.sin(gam_r), np.cos(chi_r), np.sin(chi_r)
-        zero = np.zeros_like(sc)
-        x_r = (cg * cc, cg * sc, -sg)
-        y_h = (-sc, cc, zero)
-        z_h = _cross(x_r, y_h)
-        # 4. bank from the required specific force
-        cdc = chi_dot * cg
-        g = gc.g
-        f = tuple(
-            Va * (cdc * y_h[i] - gam_dot * z_h[i]) - g * (_E3[i] - x_r[i] * x_r[2])
-            for i in range(3)
-        )
-        fy = (f[0] * y_h[0] + f[1] * y_h[1]) + f[2] * y_h[2]
-        fz = (f[0] * z_h[0] + f[1] * z_h[1]) + f[2] * z_h[2]
-        mu = np.clip(np.arctan2(fy, -fz), -gc.mu_max, gc.mu_max)
-        mu = np.where(_vnorm(f) < gc.f_min, self.mu_cmd, mu)
-        mu_filt = filter_step(
-            self.mu_filt,
-            mu[:, None],
-            dt,
-            gc.mu_filter_omega,
-            cfg.filter_zeta,
-            cfg.filter_method,
-        )  # §6.8, omega_f = 5
-        mu_f, mu_dot = mu_filt.x[:, 0], mu_filt.x_dot[:, 0]
-        cm, sm = np.cos(mu_f), np.sin(mu_f)
-        z_r = tuple(cm * z_h[i] - sm * y_h[i] for i in range(3))
-        y_r = _cross(z_r, x_r)
-        # 5. q_nr by Shepperd's method, sign-continuous
-        q_nr = _shepperd(x_r, y_r, z_r)
-        q_nr = np.where(ini[:, None], q_nr, quat_make_continuous(q_nr, self.q_prev))
-        w_nr_n = tuple(
-            (chi_dot * _E3[i] + gam_dot * y_h[i]) + mu_dot * x_r[i] for i in range(3)
-        )
-        w_nr_r = _stack(
-            [(a[0] * w_nr_n[0] + a[1] * w_nr_n[1]) + a[2] * w_nr_n[2]
-             for a in (x_r, y_r, z_r)]
-        )  # fmt: skip
-        w_filt = filter_step(
-            self.w_filt,
-            w_nr_r,
-            dt,
-            gc.w_dot_filter_omega,
-            cfg.filter_zeta,
-            cfg.filter_method,
-        )
-        w_dot = np.clip(w_filt.x_dot, -gc.w_dot_max, gc.w_dot_max)
-
-        self.chi, self.gamma, self.turn, self.mu_cmd = chi_r, gam_r, turn, mu
-        self.mu_filt, self.w_filt, self.q_prev = mu_filt, w_filt, q_nr
-        self.init = np.zeros(self.n, bool)
-        return Reference(q_nr, w_nr_r, w_dot, chi_r, gam_r, mu_f)
+def _qrot(q: tuple, v: tuple) -> tuple:
+    """``quat_rotate`` on component tuples (kept for envs/core.py until its rewrite)."""
+    q = np.stack(np.broadcast_arrays(*q), -1)
+    v = np.stack(np.broadcast_arrays(*v), -1)
+    r = quat_rotate(q, v)
+    return r[..., 0], r[..., 1], r[..., 2]

@@ -7,14 +7,27 @@ first**; the default is the paper's ``("waypoint", "collision", "ground", "wind"
     q_nd   = q_ne (x) q_ec (x) q_ch (x) q_hd                                   (18)
     w_nd^d = R_e^d w_ne^e + R_c^d w_ec^c + R_h^d w_ch^h + w_hd^d               (19)
 
-:func:`compose` evaluates the layers in order. Each task sees its input vectors rotated
-into the frame left by the layers before it (c^e = R_n^e c^n, ...), which is what makes
-a later (higher) layer win: its factor fixes the final direction whatever came before. A
-layer that is inactive or completed contributes the identity and zero rate; it is
-skipped exactly (``np.where``), so it changes no bit of the result. Residual slots,
+:func:`compose_k` evaluates the layers in order. Each task sees its input vectors
+rotated into the frame left by the layers before it (c^e = R_n^e c^n, ...), which is
+what makes a later (higher) layer win: its factor fixes the final direction whatever
+came before. A layer that is inactive or completed contributes the identity and zero
+rate; it is skipped exactly, so it changes no bit of the result. Residual slots,
 ``"residual"`` or ``"residual_<tag>"``, take one bounded rotation vector per aircraft
 from outside, e.g. ``("waypoint", "residual", "collision", "ground", "wind")``: whatever
 the residual does, ground and collision avoidance still win where they are active.
+
+Layer dispatch is data-driven (so that registered layers can join later, issue 16): a
+layer list is an int64 array of layer codes (:data:`LAYER_WAYPOINT` ...
+:data:`LAYER_RESIDUAL`, see :func:`layer_codes`) with a per-layer slot index (the
+residual slot for ``LAYER_RESIDUAL``, -1 otherwise), looped over in the compiled
+composer. Codes from :data:`LAYER_USER0` on are reserved for registered layers; an
+unknown code is an inactive layer.
+
+Compiled kernels, one aircraft ``i`` each (the compiled driver calls them directly on
+``SubsumptionGuidance.params``, ``.codes``, ``.slots``, ``.kstate``):
+``compose_k`` (eqs. 18-19), ``guidance_step_k`` (compose, sign continuity, the §6.8 rate
+filter and clip, the speed subsumption, the outputs) and ``guidance_waypoint_k``
+(waypoint switching only, for the action modes that bypass the guidance).
 
 Wiring, once per physics substep (guidance imports only ``rotations``; the world is
 queried by the caller and reaches guidance as arrays)::
@@ -25,7 +38,7 @@ queried by the caller and reaches guidance as arrays)::
     ...
     inp = GuidanceInput(p_n, v_n, Va, x_w_n, dt, wind_n=..., vr_n=...,
                         p_o_n=..., p_o_dot_n=..., obstacle_id=..., is_uav=...,
-                        valid=...,
+                        valid=..., in_box=...,
                         p_g_n=..., p_g_dot_n=...)       # own state + world queries
     out = guidance(inp, residuals)                       # GuidanceOutput
     ref = governor(out, inp)                             # Reference (PHYSICS §5.6)
@@ -42,50 +55,62 @@ from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from uav_subsume_env.rotations import (
     IDENTITY,
+    mat_t_vec_k,
     mat_vec,
-    quat_make_continuous,
+    quat_make_continuous_k,
     quat_multiply,
+    quat_multiply_k,
     quat_to_matrix,
+    quat_to_matrix_k,
 )
 
-from .filters import FilterState, filter_step
+from .filters import FilterState, filter_coefficients_k, filter_step_k
 from .tasks import (
     CollisionLatch,
-    Frame,
     GuidanceConfig,
     GuidanceInput,
-    LayerOutput,
+    GuidanceWork,
     ResidualState,
     WaypointState,
-    _cols,
-    _mv_t,
-    _q2m,
-    _qmul,
-    _stack,
-    collision_task,
-    ground_task,
-    residual_task,
-    waypoint_switch,
-    waypoint_target,
-    waypoint_task,
-    wind_task,
+    _set_identity,
+    collision_task_k,
+    ground_task_k,
+    make_sensors,
+    residual_task_k,
+    waypoint_switch_k,
+    waypoint_task_k,
+    wind_task_k,
 )
 
 __all__ = [
     "DEFAULT_LAYERS",
     "TASK_NAMES",
+    "SPEED_GATE_LAYERS",
+    "LAYER_WAYPOINT",
+    "LAYER_COLLISION",
+    "LAYER_GROUND",
+    "LAYER_WIND",
+    "LAYER_RESIDUAL",
+    "LAYER_USER0",
+    "layer_codes",
     "validate_layers",
     "GuidanceState",
     "ComposeResult",
     "GuidanceOutput",
+    "GuidanceKernelState",
+    "GuidanceKernelOut",
     "initial_state",
     "compose",
     "eq18_19",
     "SubsumptionGuidance",
+    "compose_k",
+    "guidance_step_k",
+    "guidance_waypoint_k",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -96,6 +121,21 @@ TASK_NAMES: tuple[str, ...] = ("waypoint", "collision", "ground", "wind")
 #: Safety layers whose activity subsumes a lower residual's airspeed command.
 SPEED_GATE_LAYERS: tuple[str, ...] = ("collision", "ground")
 _RESIDUAL = re.compile(r"residual(_[A-Za-z0-9_]+)?")
+
+#: Layer codes of the compiled composer.
+LAYER_WAYPOINT = 0
+LAYER_COLLISION = 1
+LAYER_GROUND = 2
+LAYER_WIND = 3
+LAYER_RESIDUAL = 4
+#: First code reserved for registered (user) layers.
+LAYER_USER0 = 16
+_TASK_CODES = {
+    "waypoint": LAYER_WAYPOINT,
+    "collision": LAYER_COLLISION,
+    "ground": LAYER_GROUND,
+    "wind": LAYER_WIND,
+}
 
 
 def validate_layers(layers: Sequence[str]) -> tuple[str, ...]:
@@ -132,6 +172,30 @@ def _residual_names(layers: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(x for x in layers if x not in TASK_NAMES)
 
 
+def _residual_names(layers: tuple[str, ...]) -> tuple[str, ...]:
+    return tuple(x for x in layers if x not in TASK_NAMES)
+
+
+def layer_codes(layers: Sequence[str]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The compiled composer's form of a layer list (lowest priority first).
+
+    Returns:
+        ``(codes, slots)``, each (L,) int64: the layer code of each layer and its slot
+        (the residual slot index, in layer order, for ``LAYER_RESIDUAL``; -1 else).
+    """
+    layers = validate_layers(layers)
+    codes = np.empty(len(layers), np.int64)
+    slots = np.full(len(layers), -1, np.int64)
+    r = 0
+    for k, name in enumerate(layers):
+        if name in _TASK_CODES:
+            codes[k] = _TASK_CODES[name]
+        else:
+            codes[k], slots[k] = LAYER_RESIDUAL, r
+            r += 1
+    return codes, slots
+
+
 class GuidanceState(NamedTuple):
     """Everything guidance remembers between steps; first axis = aircraft.
 
@@ -152,6 +216,88 @@ class GuidanceState(NamedTuple):
     residuals: tuple[ResidualState, ...]
     q_prev: FloatArray
     w_filter: FilterState
+
+
+class GuidanceKernelState(NamedTuple):
+    """:class:`GuidanceState` as the flat n-first arrays the kernels update in place.
+
+    W waypoints, R residual slots. Attributes: waypoints_n (n, W, 3), R_sw (n, W),
+    wp_count, wp_index (n,) int64, arrived (n,) bool; latch_id (n,) int64,
+    latch_is_uav (n,) bool, latch_sign (n,); ground_active (n,) bool; wind_x,
+    wind_x_dot (n, 4), wind_init (n,) bool; res_q_prev (n, R, 4), res_x, res_x_dot
+    (n, R, 3), res_init (n, R) bool; q_prev (n, 4); w_x, w_x_dot (n, 3), w_init (n,)
+    bool; work, the scratch (:class:`GuidanceWork`).
+    """
+
+    waypoints_n: FloatArray
+    R_sw: FloatArray
+    wp_count: NDArray[np.int64]
+    wp_index: NDArray[np.int64]
+    arrived: BoolArray
+    latch_id: NDArray[np.int64]
+    latch_is_uav: BoolArray
+    latch_sign: FloatArray
+    ground_active: BoolArray
+    wind_x: FloatArray
+    wind_x_dot: FloatArray
+    wind_init: BoolArray
+    res_q_prev: FloatArray
+    res_x: FloatArray
+    res_x_dot: FloatArray
+    res_init: BoolArray
+    q_prev: FloatArray
+    w_x: FloatArray
+    w_x_dot: FloatArray
+    w_init: BoolArray
+    work: GuidanceWork
+
+
+class GuidanceKernelOut(NamedTuple):
+    """What :func:`guidance_step_k` writes at row i; L layers. The fields of
+    :class:`GuidanceOutput` (without ``layers``) plus the layers' own rotations.
+
+    Attributes: q_nd (n, 4), w_nd_d, w_nd_d_dot (n, 3), Vd (n,), activity (n, L) bool,
+    q_layers (n, L, 4), w_layers (n, L, 3), q_frames (n, L, 4), w_frames (n, L, 3),
+    arrived (n,) bool, wp_index (n,) int64, p_wp_n (n, 3), collision_id (n,) int64,
+    collision_is_uav (n,) bool, collision_sign (n,).
+    """
+
+    q_nd: FloatArray
+    w_nd_d: FloatArray
+    w_nd_d_dot: FloatArray
+    Vd: FloatArray
+    activity: BoolArray
+    q_layers: FloatArray
+    w_layers: FloatArray
+    q_frames: FloatArray
+    w_frames: FloatArray
+    arrived: BoolArray
+    wp_index: NDArray[np.int64]
+    p_wp_n: FloatArray
+    collision_id: NDArray[np.int64]
+    collision_is_uav: BoolArray
+    collision_sign: FloatArray
+
+    @classmethod
+    def empty(cls, n: int, L: int) -> GuidanceKernelOut:
+        """Output arrays for n aircraft and L layers."""
+        return cls(
+            np.zeros((n, 4)),
+            np.zeros((n, 3)),
+            np.zeros((n, 3)),
+            np.zeros(n),
+            np.zeros((n, L), bool),
+            np.zeros((n, L, 4)),
+            np.zeros((n, L, 3)),
+            np.zeros((n, L, 4)),
+            np.zeros((n, L, 3)),
+            np.zeros(n, bool),
+            np.zeros(n, np.int64),
+            np.zeros((n, 3)),
+            np.zeros(n, np.int64),
+            np.zeros(n, bool),
+            np.zeros(n),
+        )
 
 
 class ComposeResult(NamedTuple):
@@ -322,6 +468,310 @@ def _residual_arrays(
     return out
 
 
+# --------------------------------------------------------------------------- kernels
+
+
+@njit(cache=True)
+def _append_k(q_na, w_na_a, active, q_l, w_l, R_l, q_new, w_new):
+    """One more factor of eq. 18 and term of eq. 19; exact pass-through if inactive.
+
+    q_{n,new} = q_{n,a} (x) q_{a,new};
+    w_{n,new}^{new} = R_a^{new} w_{n,a}^a + w_{a,new}^{new}
+    (the recursive form of eq. 19: R_e^d = R_c^d R_e^c, ...).
+    """
+    if not active:
+        for k in range(4):
+            q_new[k] = q_na[k]
+        for k in range(3):
+            w_new[k] = w_na_a[k]
+        return
+    quat_multiply_k(q_na, q_l, q_new)  # eq. 18
+    quat_to_matrix_k(q_l, R_l)
+    mat_t_vec_k(R_l, w_na_a, w_new)  # R_a^new w_na^a
+    for k in range(3):
+        w_new[k] = w_new[k] + w_l[k]  # eq. 19
+
+
+@njit(cache=True)
+def compose_k(gp, codes, slots, sens, i, dt, gs, residuals_i, out):
+    """Evaluate the layers of aircraft i in order and compose them (eqs. 18-19).
+
+    Args:
+        gp: :class:`GuidanceParams`.
+        codes, slots: (L,) int64 layer codes and slots (:func:`layer_codes`).
+        sens: :class:`Sensors`.
+        i: aircraft.
+        dt: step [s].
+        gs: :class:`GuidanceKernelState` (waypoint index, latches, layer filters
+            updated; q_prev and the rate filter untouched).
+        residuals_i: (R, 3) the residual slots' rotation vectors [rad].
+        out: :class:`GuidanceKernelOut`; writes q_nd, w_nd_d, activity, q_layers,
+            w_layers, q_frames, w_frames at row i.
+    """
+    work = gs.work
+    q_n, w_n = work.q[i, 3], work.v[i, 8]
+    _set_identity(q_n, w_n)  # start in n: q = identity, w = 0
+    p_n, v_n = sens.p_n[i], sens.v_n[i]
+    L = codes.shape[0]
+    for l in range(L):
+        if l == 0:
+            q_na, w_na = q_n, w_n
+        else:
+            q_na, w_na = out.q_frames[i, l - 1], out.w_frames[i, l - 1]
+        q_l, w_l = out.q_layers[i, l], out.w_layers[i, l]
+        code = codes[l]
+        if code == LAYER_WAYPOINT:
+            waypoint_switch_k(
+                gs.waypoints_n, gs.R_sw, gs.wp_count, gs.wp_index, gs.arrived, i, p_n
+            )
+            active = gs.wp_count[i] > 0
+            if active:
+                p_wp_n = gs.waypoints_n[i, gs.wp_index[i]]
+                waypoint_task_k(gp, work, i, q_na, w_na, p_n, v_n, p_wp_n, q_l, w_l)
+            else:
+                _set_identity(q_l, w_l)
+        elif code == LAYER_COLLISION:
+            active = collision_task_k(
+                gp,
+                sens,
+                i,
+                gs.latch_id,
+                gs.latch_is_uav,
+                gs.latch_sign,
+                work,
+                q_na,
+                w_na,
+                q_l,
+                w_l,
+            )
+        elif code == LAYER_GROUND:
+            active = ground_task_k(
+                gp, sens, i, gs.ground_active, work, q_na, w_na, q_l, w_l
+            )
+        elif code == LAYER_WIND:
+            active = wind_task_k(
+                gp,
+                sens,
+                i,
+                dt,
+                gs.wind_x,
+                gs.wind_x_dot,
+                gs.wind_init,
+                work,
+                q_na,
+                w_na,
+                q_l,
+                w_l,
+            )
+        elif code == LAYER_RESIDUAL:
+            r = slots[l]
+            active = residual_task_k(
+                gp,
+                i,
+                r,
+                dt,
+                gs.res_q_prev,
+                gs.res_x,
+                gs.res_x_dot,
+                gs.res_init,
+                work,
+                residuals_i[r],
+                q_l,
+                w_l,
+            )
+        else:  # a code without a layer (registered layers come later): inactive
+            active = False
+            _set_identity(q_l, w_l)
+        out.activity[i, l] = active
+        _append_k(
+            q_na,
+            w_na,
+            active,
+            q_l,
+            w_l,
+            work.R[i, 0],
+            out.q_frames[i, l],
+            out.w_frames[i, l],
+        )
+    for k in range(4):
+        out.q_nd[i, k] = out.q_frames[i, L - 1, k]
+    for k in range(3):
+        out.w_nd_d[i, k] = out.w_frames[i, L - 1, k]
+
+
+@njit(cache=True)
+def _speed_gated(codes, activity_i):
+    """A safety layer (collision, ground) above the lowest residual slot is active."""
+    below = False
+    for l in range(codes.shape[0]):
+        code = codes[l]
+        if code == LAYER_RESIDUAL:
+            below = True
+        elif (
+            below
+            and activity_i[l]
+            and (code == LAYER_COLLISION or code == LAYER_GROUND)
+        ):
+            return True
+    return False
+
+
+@njit(cache=True)
+def _waypoint_out(gs, i, out):
+    out.arrived[i] = gs.arrived[i]
+    out.wp_index[i] = gs.wp_index[i]
+    p_wp_n = gs.waypoints_n[i, gs.wp_index[i]]
+    for k in range(3):
+        out.p_wp_n[i, k] = p_wp_n[k]
+
+
+@njit(cache=True)
+def guidance_step_k(gp, codes, slots, sens, i, dt, gs, residuals_i, Vd_i, out):
+    """One guidance step of aircraft i: everything :class:`SubsumptionGuidance` does.
+
+    :func:`compose_k`, then q_nd made sign-continuous with ``gs.q_prev`` (PHYSICS
+    §1.2; not on the first step after a reset), w_nd_d through the §6.8 filter
+    (``gs.w_x``) whose derivative, clipped to ``w_dot_max``, is w_nd_d_dot; the
+    airspeed command ``Vd_i`` [m/s] capped at ``gp.Vd`` while a safety layer above the
+    lowest residual slot is active (``speed_subsumption``); waypoint and latch outputs.
+
+    Args: as :func:`compose_k`, plus ``Vd_i`` the desired airspeed [m/s].
+    Writes every field of ``out`` at row i.
+    """
+    compose_k(gp, codes, slots, sens, i, dt, gs, residuals_i, out)
+    q_nd = out.q_nd[i]
+    init = gs.w_init[i]
+    if not init:
+        quat_make_continuous_k(q_nd, gs.q_prev[i], q_nd)  # PHYSICS §1.2
+    coef = filter_coefficients_k(
+        gp.w_dot_filter_omega, dt, gp.filter_zeta, gp.filter_semi_implicit
+    )
+    w_x_dot = gs.w_x_dot[i]
+    filter_step_k(gs.w_x[i], w_x_dot, init, out.w_nd_d[i], coef)  # §6.8
+    gs.w_init[i] = False
+    for k in range(3):
+        out.w_nd_d_dot[i, k] = min(max(w_x_dot[k], -gp.w_dot_max), gp.w_dot_max)
+    for k in range(4):
+        gs.q_prev[i, k] = q_nd[k]
+    Vd = Vd_i
+    if gp.speed_subsumption and _speed_gated(codes, out.activity[i]):
+        Vd = min(Vd, gp.Vd)
+    out.Vd[i] = Vd
+    _waypoint_out(gs, i, out)
+    out.collision_id[i] = gs.latch_id[i]
+    out.collision_is_uav[i] = gs.latch_is_uav[i]
+    out.collision_sign[i] = gs.latch_sign[i]
+
+
+@njit(cache=True)
+def guidance_waypoint_k(gs, i, p_n, out):
+    """Waypoint switching only (action modes that bypass the guidance): switch
+    aircraft i at position ``p_n`` (3,) and write arrived, wp_index, p_wp_n."""
+    waypoint_switch_k(
+        gs.waypoints_n, gs.R_sw, gs.wp_count, gs.wp_index, gs.arrived, i, p_n
+    )
+    _waypoint_out(gs, i, out)
+
+
+@njit(cache=True)
+def _compose_loop(gp, codes, slots, sens, dt, gs, residuals, out):
+    for i in range(sens.p_n.shape[0]):
+        compose_k(gp, codes, slots, sens, i, dt, gs, residuals[i], out)
+
+
+@njit(cache=True)
+def _guidance_loop(gp, codes, slots, sens, dt, gs, residuals, Vd, out):
+    for i in range(sens.p_n.shape[0]):
+        guidance_step_k(gp, codes, slots, sens, i, dt, gs, residuals[i], Vd[i], out)
+
+
+# ------------------------------------------------------------------ batched wrappers
+
+
+def _copy(a: ArrayLike, shape: tuple[int, ...], dtype: type = np.float64) -> NDArray:
+    return np.array(np.broadcast_to(np.asarray(a, dtype), shape), dtype)
+
+
+def _kernel_state(state: GuidanceState, n: int) -> GuidanceKernelState:
+    """Fresh kernel arrays (copies) of a :class:`GuidanceState`."""
+    wp = state.waypoint
+    W = np.shape(wp.waypoints_n)[1]
+    R = len(state.residuals)
+    res = state.residuals
+
+    def stack(get, shape, dtype=np.float64):
+        if R == 0:
+            return np.zeros((n, 0) + shape, dtype)
+        return np.stack([_copy(get(r), (n,) + shape, dtype) for r in res], axis=1)
+
+    return GuidanceKernelState(
+        waypoints_n=_copy(wp.waypoints_n, (n, W, 3)),
+        R_sw=_copy(wp.R_sw, (n, W)),
+        wp_count=_copy(wp.count, (n,), np.int64),
+        wp_index=_copy(wp.index, (n,), np.int64),
+        arrived=_copy(wp.arrived, (n,), np.bool_),
+        latch_id=_copy(state.collision.obstacle_id, (n,), np.int64),
+        latch_is_uav=_copy(state.collision.is_uav, (n,), np.bool_),
+        latch_sign=_copy(state.collision.sign, (n,)),
+        ground_active=_copy(state.ground_active, (n,), np.bool_),
+        wind_x=_copy(state.wind_filter.x, (n, 4)),
+        wind_x_dot=_copy(state.wind_filter.x_dot, (n, 4)),
+        wind_init=_copy(state.wind_filter.init, (n,), np.bool_),
+        res_q_prev=stack(lambda s: s.q_prev, (4,)),
+        res_x=stack(lambda s: s.filt.x, (3,)),
+        res_x_dot=stack(lambda s: s.filt.x_dot, (3,)),
+        res_init=stack(lambda s: s.filt.init, (), np.bool_),
+        q_prev=_copy(state.q_prev, (n, 4)),
+        w_x=_copy(state.w_filter.x, (n, 3)),
+        w_x_dot=_copy(state.w_filter.x_dot, (n, 3)),
+        w_init=_copy(state.w_filter.init, (n,), np.bool_),
+        work=GuidanceWork.empty(n),
+    )
+
+
+def _public_state(ks: GuidanceKernelState) -> GuidanceState:
+    """A :class:`GuidanceState` (copies) of kernel arrays."""
+    c = np.copy
+    return GuidanceState(
+        waypoint=WaypointState(
+            c(ks.waypoints_n),
+            c(ks.R_sw),
+            c(ks.wp_count),
+            c(ks.wp_index),
+            c(ks.arrived),
+        ),
+        collision=CollisionLatch(c(ks.latch_id), c(ks.latch_is_uav), c(ks.latch_sign)),
+        ground_active=c(ks.ground_active),
+        wind_filter=FilterState(c(ks.wind_x), c(ks.wind_x_dot), c(ks.wind_init)),
+        residuals=tuple(
+            ResidualState(
+                c(ks.res_q_prev[:, r]),
+                FilterState(
+                    c(ks.res_x[:, r]), c(ks.res_x_dot[:, r]), c(ks.res_init[:, r])
+                ),
+            )
+            for r in range(ks.res_x.shape[1])
+        ),
+        q_prev=c(ks.q_prev),
+        w_filter=FilterState(c(ks.w_x), c(ks.w_x_dot), c(ks.w_init)),
+    )
+
+
+def _residual_stack(
+    residuals: ArrayLike | Mapping[str, ArrayLike] | None,
+    names: tuple[str, ...],
+    n: int,
+) -> FloatArray:
+    """(n, R, 3) residual rotation vectors; checked for shape and finiteness."""
+    arrays = _residual_arrays(residuals, names, n)
+    for a in arrays:
+        if not np.all(np.isfinite(a)):
+            raise ValueError("non-finite value in residual rotation vector")
+    if not arrays:
+        return np.zeros((n, 0, 3))
+    return np.ascontiguousarray(np.stack(arrays, axis=1), np.float64)
+
+
 def compose(
     layers: Sequence[str],
     inp: GuidanceInput,
@@ -346,84 +796,23 @@ def compose(
         belong to :class:`SubsumptionGuidance`).
     """
     layers = validate_layers(layers)
-    n = inp.p_n.shape[0]
-    res_names = _residual_names(layers)
-    res_in = dict(zip(res_names, _residual_arrays(residuals, res_names, n)))
-    res_state = dict(zip(res_names, state.residuals))
-    wps, latch = state.waypoint, state.collision
-    ground_on, wind_filt = state.ground_active, state.wind_filter
-
-    frame = Frame.ned(n)  # start in n: q = identity, w = 0
-    L = len(layers)
-    acts = np.empty((n, L), bool)
-    qls, wls = np.empty((n, L, 4)), np.empty((n, L, 3))
-    qfs, wfs = np.empty((n, L, 4)), np.empty((n, L, 3))
-    for i, name in enumerate(layers):
-        if name == "waypoint":
-            wps = waypoint_switch(wps, inp.p_n)
-            out = waypoint_task(
-                frame,
-                inp.p_n,
-                inp.v_n,
-                waypoint_target(wps),
-                config,
-                active=wps.count > 0,
-            )
-        elif name == "collision":
-            out, latch = collision_task(frame, inp, latch, config)
-        elif name == "ground":
-            out = ground_task(frame, inp, ground_on, config)
-            ground_on = out.active
-        elif name == "wind":
-            out, wind_filt = wind_task(frame, inp, wind_filt, config)
-        else:
-            out, res_state[name] = residual_task(
-                res_in[name], res_state[name], inp.dt, config
-            )
-        frame = _append(frame, out)
-        acts[:, i] = out.active
-        qls[:, i] = out.q
-        wls[:, i] = out.w
-        qfs[:, i] = frame.q_na
-        wfs[:, i] = frame.w_na_a
-
+    codes, slots = layer_codes(layers)
+    sens = make_sensors(inp, config)
+    n = sens.p_n.shape[0]
+    res = _residual_stack(residuals, _residual_names(layers), n)
+    ks = _kernel_state(state, n)
+    out = GuidanceKernelOut.empty(n, len(layers))
+    _compose_loop(config.params, codes, slots, sens, float(inp.dt), ks, res, out)
     result = ComposeResult(
-        q_nd=frame.q_na,
-        w_nd_d=frame.w_na_a,
-        activity=acts,
-        q_layers=qls,
-        w_layers=wls,
-        q_frames=qfs,
-        w_frames=wfs,
+        q_nd=out.q_nd,
+        w_nd_d=out.w_nd_d,
+        activity=out.activity,
+        q_layers=out.q_layers,
+        w_layers=out.w_layers,
+        q_frames=out.q_frames,
+        w_frames=out.w_frames,
     )
-    new_state = state._replace(
-        waypoint=wps,
-        collision=latch,
-        ground_active=ground_on,
-        wind_filter=wind_filt,
-        residuals=tuple(res_state[k] for k in res_names),
-    )
-    return result, new_state
-
-
-def _append(frame: Frame, out: LayerOutput) -> Frame:
-    """One more factor of eq. 18 and term of eq. 19; exact pass-through where inactive.
-
-    q_{n,new} = q_{n,a} (x) q_{a,new};
-    w_{n,new}^{new} = R_a^{new} w_{n,a}^a + w_{a,new}^{new}
-    (the recursive form of eq. 19: R_e^d = R_c^d R_e^c, ...).
-    """
-    act = out.active
-    if not act.any():  # the layer changes nothing (np.where would pick frame)
-        return frame
-    q_na, w_na = frame.q_na, frame.w_na_a
-    qb = _cols(out.q)
-    q = np.where(act[:, None], _stack(_qmul(_cols(q_na), qb)), q_na)  # eq. 18
-    mv = _mv_t(_q2m(qb), _cols(w_na))  # R_a^new w_na^a
-    ow = _cols(out.w)
-    w_new = _stack((mv[0] + ow[0], mv[1] + ow[1], mv[2] + ow[2]))
-    w = np.where(act[:, None], w_new, w_na)  # eq. 19
-    return Frame(q, w)
+    return result, _public_state(ks)
 
 
 def eq18_19(
@@ -459,21 +848,16 @@ def eq18_19(
     return q_nd, w_nd_d
 
 
-def _select(mask: BoolArray, new: object, old: object) -> object:
-    """Per-aircraft choice between two states with the same structure."""
-    if isinstance(new, tuple):
-        items = [_select(mask, a, b) for a, b in zip(new, old)]
-        return type(new)(*items) if hasattr(new, "_fields") else tuple(items)
-    new, old = np.asarray(new), np.asarray(old)
-    m = mask.reshape(mask.shape + (1,) * (new.ndim - 1))
-    return np.where(m, new, old)
-
-
 class SubsumptionGuidance:
     """Stateful subsumption guidance for n aircraft (PHYSICS §6).
 
     Holds waypoints and their indices, the collision latch and sign, the ground
-    hysteresis, the wind and rate filters and the sign continuity of q_nd.
+    hysteresis, the wind and rate filters and the sign continuity of q_nd, as the
+    n-first arrays of :attr:`kstate` (:class:`GuidanceKernelState`) that the compiled
+    kernels update in place; :attr:`state` is a :class:`GuidanceState` copy of them
+    (assigning one copies it in). For the compiled driver: :attr:`params`,
+    :attr:`codes`, :attr:`slots`, :attr:`kstate` are what :func:`guidance_step_k`
+    takes.
 
     Args:
         config: guidance config.
@@ -494,23 +878,25 @@ class SubsumptionGuidance:
         self.config, self.n = config, int(n)
         self.layers = validate_layers(layers)
         self.residual_layers = _residual_names(self.layers)
-        # safety layers that outrank the lowest residual slot (speed subsumption)
-        lay = self.layers
-        lowest = min(
-            (i for i, name in enumerate(lay) if name in self.residual_layers),
-            default=len(lay),
-        )
-        self._speed_gate = np.array(
-            [
-                i
-                for i, name in enumerate(lay)
-                if name in SPEED_GATE_LAYERS and i > lowest
-            ],
-            np.int64,
-        )
-        self.state = initial_state(self.n, self.layers, config)
+        self.params = config.params
+        self.codes, self.slots = layer_codes(self.layers)
+        self.kstate = _kernel_state(initial_state(self.n, self.layers, config), self.n)
         if waypoints_n is not None:
             self.set_waypoints(waypoints_n)
+
+    @property
+    def state(self) -> GuidanceState:
+        """A copy of the guidance state."""
+        return _public_state(self.kstate)
+
+    @state.setter
+    def state(self, value: GuidanceState) -> None:
+        if len(value.residuals) != len(self.residual_layers):
+            raise ValueError(
+                f"state has {len(value.residuals)} residual slots, the layers "
+                f"{len(self.residual_layers)}"
+            )
+        self.kstate = _kernel_state(value, self.n)
 
     def set_waypoints(
         self,
@@ -530,22 +916,46 @@ class SubsumptionGuidance:
             mask: (n,) bool; default all.
         """
         wps = make_waypoints(self.n, waypoints_n, self.config, R_sw, count)
+        ks = self.kstate
+        fields = {
+            "waypoints_n": wps.waypoints_n,
+            "R_sw": wps.R_sw,
+            "wp_count": wps.count,
+            "wp_index": wps.index,
+            "arrived": wps.arrived,
+        }
         if mask is not None:
-            old = self.state.waypoint
-            if old.waypoints_n.shape != wps.waypoints_n.shape:
+            if ks.waypoints_n.shape != wps.waypoints_n.shape:
                 raise ValueError("set_waypoints with a mask needs the same W as before")
-            wps = _select(np.asarray(mask, bool), wps, old)
-        self.state = self.state._replace(waypoint=wps)
+            m = np.asarray(mask, bool)
+            for k, v in fields.items():
+                getattr(ks, k)[m] = v[m]
+            return
+        dtypes = {"wp_count": np.int64, "wp_index": np.int64, "arrived": np.bool_}
+        self.kstate = ks._replace(
+            **{
+                k: np.array(v, dtypes.get(k, np.float64), order="C")
+                for k, v in fields.items()
+            }
+        )
 
     def reset(self, mask: ArrayLike | None = None) -> None:
         """Reset aircraft (all, or where ``mask`` (n,) is True) to their first waypoint,
         with no latch, no hysteresis and fresh filters. Waypoint lists are kept."""
         m = np.ones(self.n, bool) if mask is None else np.asarray(mask, bool)
-        wps = self.state.waypoint._replace(
-            index=np.zeros(self.n, np.int64), arrived=np.zeros(self.n, bool)
-        )
-        fresh = initial_state(self.n, self.layers, self.config, wps)
-        self.state = _select(m, fresh, self.state)
+        ks = self.kstate
+        ks.wp_index[m] = 0
+        ks.arrived[m] = False
+        ks.latch_id[m] = -1
+        ks.latch_is_uav[m] = False
+        ks.latch_sign[m] = 0.0
+        ks.ground_active[m] = False
+        for k in ("wind_x", "wind_x_dot", "res_x", "res_x_dot", "w_x", "w_x_dot"):
+            getattr(ks, k)[m] = 0.0
+        for k in ("wind_init", "res_init", "w_init"):
+            getattr(ks, k)[m] = True
+        ks.res_q_prev[m] = IDENTITY
+        ks.q_prev[m] = IDENTITY
 
     def __call__(
         self,
@@ -553,7 +963,7 @@ class SubsumptionGuidance:
         residuals: ArrayLike | Mapping[str, ArrayLike] | None = None,
         Vd: ArrayLike | None = None,
     ) -> GuidanceOutput:
-        """One guidance step.
+        """One guidance step (:func:`guidance_step_k` for every aircraft).
 
         Args:
             inp: sensor arrays, first axis n.
@@ -568,43 +978,36 @@ class SubsumptionGuidance:
         """
         self._check(inp)
         cfg = self.config
-        res, st = compose(self.layers, inp, cfg, self.state, residuals)
-        init = st.w_filter.init
-        q_nd = np.where(
-            init[:, None], res.q_nd, quat_make_continuous(res.q_nd, st.q_prev)
-        )  # PHYSICS §1.2
-        w_filt = filter_step(
-            st.w_filter,
-            res.w_nd_d,
-            inp.dt,
-            cfg.w_dot_filter_omega,
-            cfg.filter_zeta,
-            cfg.filter_method,
-        )  # §6.8
-        w_dot = np.clip(w_filt.x_dot, -cfg.w_dot_max, cfg.w_dot_max)
-        self.state = st._replace(q_prev=q_nd, w_filter=w_filt)
-        Vd_arr = np.broadcast_to(
-            np.asarray(cfg.Vd if Vd is None else Vd, np.float64), (self.n,)
-        ).copy()
-        if Vd is not None and cfg.speed_subsumption and self._speed_gate.size:
-            gated = res.activity[:, self._speed_gate].any(axis=1)
-            Vd_arr = np.where(gated, np.minimum(Vd_arr, cfg.Vd), Vd_arr)
-        wps = st.waypoint
+        sens = make_sensors(inp, cfg)
+        res = _residual_stack(residuals, self.residual_layers, self.n)
+        Vd_arr = _copy(cfg.Vd if Vd is None else Vd, (self.n,))
+        out = GuidanceKernelOut.empty(self.n, len(self.layers))
+        _guidance_loop(
+            self.params,
+            self.codes,
+            self.slots,
+            sens,
+            float(inp.dt),
+            self.kstate,
+            res,
+            Vd_arr,
+            out,
+        )
         return GuidanceOutput(
-            q_nd=q_nd,
-            w_nd_d=res.w_nd_d,
-            w_nd_d_dot=w_dot,
-            Vd=Vd_arr,
-            activity=res.activity,
-            arrived=wps.arrived.copy(),
-            wp_index=wps.index.copy(),
-            p_wp_n=waypoint_target(wps),
-            collision_id=st.collision.obstacle_id,
-            collision_is_uav=st.collision.is_uav,
-            collision_sign=st.collision.sign,
+            q_nd=out.q_nd,
+            w_nd_d=out.w_nd_d,
+            w_nd_d_dot=out.w_nd_d_dot,
+            Vd=out.Vd,
+            activity=out.activity,
+            arrived=out.arrived,
+            wp_index=out.wp_index,
+            p_wp_n=out.p_wp_n,
+            collision_id=out.collision_id,
+            collision_is_uav=out.collision_is_uav,
+            collision_sign=out.collision_sign,
             layers=self.layers,
-            q_frames=res.q_frames,
-            w_frames=res.w_frames,
+            q_frames=out.q_frames,
+            w_frames=out.w_frames,
         )
 
     def _check(self, inp: GuidanceInput) -> None:

@@ -1,4 +1,4 @@
-"""The paper's guidance tasks as rotation layers (PHYSICS.md §6), batched over aircraft.
+"""The paper's guidance tasks as rotation layers (PHYSICS.md §6): compiled per aircraft.
 
 Frames and names (STYLE.md §2): ``q_ab`` rotates b-vectors into a,
 ``quat_to_matrix(q_ab) == R_b_a``; ``w_ab_c`` is the rate of b relative to a,
@@ -9,8 +9,8 @@ Every task is computed **in the frame left by the layers before it** (frame ``a`
 as the running composite ``q_na``, ``w_na_a``). With the default order this is exactly
 the paper: the waypoint task sees ``a = n``, collision avoidance ``a = e`` (c^e = R_n^e
 c^n, eq. 11), ground avoidance ``a = c`` (h^c = R_n^c h^n, eq. 15) and wind compensation
-``a = h``. Each task returns its own quaternion ``q_{a,new}``, its angular velocity
-``w_{a,new}^{new}`` (as the paper writes it) and an ``active`` mask; the composition
+``a = h``. Each task gives its own quaternion ``q_{a,new}``, its angular velocity
+``w_{a,new}^{new}`` (as the paper writes it) and its activity; the composition
 (eq. 18-19, identity for inactive layers) is in
 :mod:`uav_subsume_env.guidance.subsumption`.
 
@@ -25,37 +25,53 @@ with the true pseudo-inverse S^+ (PHYSICS §1.2). Like the paper's, this rate ha
 component along the line of sight (the minimal-rotation frame's own roll about it is not
 modelled); only the direction matters to the tasks.
 
-No function here loops over aircraft.
+Compiled kernels (``@njit``, one aircraft ``i`` each, allocate nothing; the compiled
+driver calls them directly): ``waypoint_switch_k``, ``waypoint_task_k``,
+``collision_task_k``, ``ground_task_k``, ``wind_task_k``, ``residual_task_k`` and
+``detection_box_k``. They read the sensors from :class:`Sensors` (n-first arrays, the
+fields of :class:`GuidanceInput`), the thresholds from :class:`GuidanceParams`
+(``GuidanceConfig.params``), and use the per-aircraft scratch of
+:class:`GuidanceWork`. The batched functions below (``waypoint_task``,
+``collision_task``, ...) are thin wrappers: defaults and checks, then one compiled loop.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from uav_subsume_env.rotations import (
     IDENTITY,
-    mat_vec,
-    quat_conjugate,
-    quat_from_rotvec,
-    quat_from_two_vectors,
-    quat_make_continuous,
-    quat_multiply,
-    quat_to_matrix,
-    quat_to_rotvec,
-    skew_pinv,
+    cross_k,
+    mat_t_vec_k,
+    norm3,
+    quat_conjugate_k,
+    quat_from_rotvec_k,
+    quat_from_two_vectors_k,
+    quat_make_continuous_k,
+    quat_multiply_k,
+    quat_to_matrix_k,
+    quat_to_rotvec_k,
+    skew_pinv_apply_k,
 )
 
-from .filters import FilterState, filter_step
+from .filters import FilterState, filter_coefficients_k, filter_step_k
 
 __all__ = [
     "GovernorConfig",
     "GuidanceConfig",
+    "GovernorParams",
+    "GuidanceParams",
     "GuidanceInput",
+    "Sensors",
+    "GuidanceWork",
+    "make_sensors",
     "Frame",
     "LayerOutput",
     "CollisionLatch",
@@ -63,7 +79,6 @@ __all__ = [
     "ResidualState",
     "clip_rotvec",
     "detection_box",
-    "los_rate",
     "waypoint_switch",
     "waypoint_target",
     "waypoint_task",
@@ -71,15 +86,21 @@ __all__ = [
     "ground_task",
     "wind_task",
     "residual_task",
+    "waypoint_switch_k",
+    "waypoint_task_k",
+    "collision_task_k",
+    "ground_task_k",
+    "wind_task_k",
+    "residual_task_k",
+    "detection_box_k",
 ]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-E1 = np.array([1.0, 0.0, 0.0])
-E2 = np.array([0.0, 1.0, 0.0])
-E3 = np.array([0.0, 0.0, 1.0])
 G = 9.81
+#: Minimal norm below which quat_from_two_vectors gives the identity.
+_TWO_VECTORS_MIN_NORM = 1e-12
 
 
 # --------------------------------------------------------------------------- config
@@ -284,6 +305,129 @@ class GuidanceConfig:
         if not isinstance(self.governor, GovernorConfig):
             raise ValueError("GuidanceConfig.governor must be a GovernorConfig")
 
+    @property
+    def params(self) -> GuidanceParams:
+        """The thresholds as a :class:`GuidanceParams` for the compiled kernels."""
+        return _guidance_params(self)
+
+    @property
+    def governor_params(self) -> GovernorParams:
+        """The governor gains (and the filter settings) as a :class:`GovernorParams`."""
+        return _governor_params(self)
+
+
+class GuidanceParams(NamedTuple):
+    """:class:`GuidanceConfig` as named scalars for the compiled kernels.
+
+    The same names and units as the config; its string options become flags:
+    ``uav_cpa`` (``uav_activation == "cpa"``), ``uav_side_right``
+    (``uav_side == "right"``), ``filter_semi_implicit``
+    (``filter_method == "semi_implicit"``), ``residual_difference``
+    (``residual_rate == "difference"``).
+    """
+
+    Vd: float
+    R_sw: float
+    R_sw_final: float
+    e_min: float
+    box_length: float
+    box_half_width: float
+    box_half_height: float
+    r_clear: float
+    r_uav: float
+    uav_proximity: float
+    activate_closing: float
+    complete_opening: float
+    switch_ratio: float
+    uav_ignore_factor: float
+    complete_range_factor: float
+    building_preempts_uav: bool
+    uav_cpa: bool
+    uav_cpa_horizon: float
+    uav_cpa_miss: float
+    uav_cpa_release: float
+    uav_sense_range: float
+    uav_side_right: bool
+    c_min: float
+    h_safe: float
+    t_lookahead: float
+    descend_on: float
+    descend_off: float
+    remark2: bool
+    wind_compensation: bool
+    wind_exact_triangle: bool
+    wind_filter_omega: float
+    w_dot_filter_omega: float
+    w_dot_max: float
+    filter_zeta: float
+    filter_semi_implicit: bool
+    residual_max_angle: float
+    residual_difference: bool
+    residual_filter_omega: float
+    speed_subsumption: bool
+    paper_literal: bool
+
+
+class GovernorParams(NamedTuple):
+    """:class:`GovernorConfig` (plus the guidance's filter settings and
+    ``paper_literal``) as named scalars for the compiled governor."""
+
+    k_chi: float
+    k_gamma: float
+    a_max: float
+    mu_max: float
+    gamma_max: float
+    reversal_angle: float
+    mu_filter_omega: float
+    w_dot_filter_omega: float
+    w_dot_max: float
+    f_min: float
+    Va_min: float
+    g: float
+    turn_rate_limit_accel: float  # min(a_max, g tan mu_max) [m/s^2]
+    filter_zeta: float
+    filter_semi_implicit: bool
+    paper_literal: bool
+
+
+_PARAM_FLAGS = {
+    "uav_cpa": lambda c: c.uav_activation == "cpa",
+    "uav_side_right": lambda c: c.uav_side == "right",
+    "filter_semi_implicit": lambda c: c.filter_method == "semi_implicit",
+    "residual_difference": lambda c: c.residual_rate == "difference",
+}
+
+
+def _scalar(value: object, kind: type) -> float | bool:
+    return bool(value) if kind is bool else float(value)
+
+
+@functools.lru_cache(maxsize=64)
+def _guidance_params(cfg: GuidanceConfig) -> GuidanceParams:
+    kinds = GuidanceParams.__annotations__
+    vals = {}
+    for name in GuidanceParams._fields:
+        kind = bool if kinds[name] in ("bool", bool) else float
+        raw = _PARAM_FLAGS[name](cfg) if name in _PARAM_FLAGS else getattr(cfg, name)
+        vals[name] = _scalar(raw, kind)
+    return GuidanceParams(**vals)
+
+
+@functools.lru_cache(maxsize=64)
+def _governor_params(cfg: GuidanceConfig) -> GovernorParams:
+    gc = cfg.governor
+    vals = {
+        name: float(getattr(gc, name))
+        for name in GovernorParams._fields
+        if hasattr(gc, name)
+    }
+    return GovernorParams(
+        **vals,
+        filter_zeta=float(cfg.filter_zeta),
+        filter_semi_implicit=cfg.filter_method == "semi_implicit",
+        paper_literal=bool(cfg.paper_literal),
+    )
+
 
 # --------------------------------------------------------------------------- inputs
 
@@ -311,8 +455,9 @@ class GuidanceInput(NamedTuple):
         obstacle_id: (n, K) int id, stable over time (latching matches id and is_uav).
         is_uav: (n, K) bool.
         valid: (n, K) bool; False marks padding.
-        in_box: (n, K) bool or None; if given, the world's detection-box test (e.g. the
-            separating-axis test of §6.4) replaces the closest-point test done here.
+        in_box: (n, K) bool or None: the world's detection-box test (the
+            separating-axis test of §6.4, what the compiled driver always gives). If
+            None (synthetic inputs), :func:`detection_box` tests the closest points.
         p_g_n: (n, 3) closest ground point [m]; flat ground ``[p_N, p_E, 0]`` if None.
         p_g_dot_n: (n, 3) its velocity [m/s]; ``[v_N, v_E, 0]`` if None.
     """
@@ -419,246 +564,679 @@ class ResidualState(NamedTuple):
         return cls(np.tile(IDENTITY, (n, 1)), FilterState.zeros((n,), 3))
 
 
-# --------------------------------------------------------------------------- helpers
+class Sensors(NamedTuple):
+    """The sensor arrays of n aircraft as the kernels read them: the fields of
+    :class:`GuidanceInput` without ``dt``, all given (see :func:`make_sensors`).
 
-
-def _norm(v: FloatArray) -> FloatArray:
-    return np.sqrt(np.sum(v * v, axis=-1))
-
-
-def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
-    return np.sum(a * b, axis=-1)
-
-
-def _transpose(R: FloatArray) -> FloatArray:
-    return np.swapaxes(R, -1, -2)
-
-
-def _identity_where(active: BoolArray, q: FloatArray, w: FloatArray) -> LayerOutput:
-    q = np.where(active[:, None], q, IDENTITY)
-    w = np.where(active[:, None], w, 0.0)
-    return LayerOutput(q, w, active)
-
-
-def _inactive(n: int) -> LayerOutput:
-    """Identity, zero rate, nowhere active (what ``_identity_where`` gives for none)."""
-    q = np.zeros((n, 4))
-    q[:, 0] = 1.0
-    return LayerOutput(q, np.zeros((n, 3)), np.zeros(n, bool))
-
-
-# Component-wise kernels of the hot path. Vectors and quaternions are tuples of (n,)
-# arrays, matrices 9-tuples in row-major order. Each reproduces, operation for
-# operation, what the ``rotations`` helpers (``np.cross``, ``np.einsum``, ...) compute,
-# so results are bit for bit the same (up to the sign of exact zeros), without their
-# per-call overhead. ``np.einsum`` sums a length-3 contraction as (p0 + p1) + p2 when
-# the contracted axis is strided (a transposed matrix) and as (p0 + p2) + p1 when it is
-# contiguous: ``_mv_t`` and ``_mv_c`` follow those two orders.
-
-
-def _cols(a: FloatArray) -> tuple[FloatArray, ...]:
-    if a.shape[1] == 3:
-        return a[:, 0], a[:, 1], a[:, 2]
-    if a.shape[1] == 4:
-        return a[:, 0], a[:, 1], a[:, 2], a[:, 3]
-    return tuple(a[:, i] for i in range(a.shape[1]))
-
-
-def _stack(cols: tuple) -> FloatArray:
-    """(n, k) C-contiguous array of k component arrays (``np.stack(cols, -1)``)."""
-    out = np.empty((len(cols[0]), len(cols)))
-    for i, c in enumerate(cols):
-        out[:, i] = c
-    return out
-
-
-def _q2m(q: tuple) -> tuple:
-    """``quat_to_matrix`` as a row-major 9-tuple (``q_ab`` -> R_b_a)."""
-    w, x, y, z = q
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    return (
-        1.0 - 2.0 * (yy + zz),
-        2.0 * (xy - wz),
-        2.0 * (xz + wy),
-        2.0 * (xy + wz),
-        1.0 - 2.0 * (xx + zz),
-        2.0 * (yz - wx),
-        2.0 * (xz - wy),
-        2.0 * (yz + wx),
-        1.0 - 2.0 * (xx + yy),
-    )
-
-
-def _m_array(R: tuple) -> FloatArray:
-    """(n, 3, 3) C-contiguous array of a 9-tuple."""
-    return _stack(R).reshape(-1, 3, 3)
-
-
-def _mv_t(R: tuple, v: tuple) -> tuple:
-    """``mat_vec(R^T, v)`` (R^T a transposed view: strided einsum order)."""
-    v0, v1, v2 = v
-    return (
-        (R[0] * v0 + R[3] * v1) + R[6] * v2,
-        (R[1] * v0 + R[4] * v1) + R[7] * v2,
-        (R[2] * v0 + R[5] * v1) + R[8] * v2,
-    )
-
-
-def _mv_c(M: FloatArray, v: tuple) -> tuple:
-    """``mat_vec(M, v)``, M a C-contiguous (n, 3, 3) array (contiguous einsum order)."""
-    v0, v1, v2 = v
-    return tuple(
-        (M[:, i, 0] * v0 + M[:, i, 2] * v2) + M[:, i, 1] * v1 for i in range(3)
-    )
-
-
-def _cross(a: tuple, b: tuple) -> tuple:
-    a0, a1, a2 = a
-    b0, b1, b2 = b
-    return (a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0)
-
-
-def _qmul(a: tuple, b: tuple) -> tuple:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return (
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    )
-
-
-def _vnorm(v: tuple) -> FloatArray:
-    r = v[0] * v[0]
-    for c in v[1:]:
-        r = r + c * c
-    return np.sqrt(r)
-
-
-def _q_from_two(a: tuple, b: tuple, fallback: FloatArray) -> tuple:
-    """``quat_from_two_vectors(a, b, fallback)`` (default ``min_norm``) as a 4-tuple.
-
-    The rare anti-parallel case is handed to the reference implementation.
+    Shapes: p_n, v_n, x_w_n, wind_n, vr_n, p_g_n, p_g_dot_n (n, 3); Va (n,);
+    p_o_n, p_o_dot_n (n, K, 3); obstacle_id (n, K) int64; is_uav, valid, in_box
+    (n, K) bool. float64 otherwise; C-contiguous.
     """
-    na, nb = _vnorm(a), _vnorm(b)
-    tiny = (na < 1e-12) | (nb < 1e-12)
-    sa = np.where(tiny, 1.0, na)
-    sb = np.where(tiny, 1.0, nb)
-    ua = (a[0] / sa, a[1] / sa, a[2] / sa)
-    ub = (b[0] / sb, b[1] / sb, b[2] / sb)
-    d = (ua[0] * ub[0] + ua[1] * ub[1]) + ua[2] * ub[2]
-    q = (1.0 + d,) + _cross(ua, ub)
-    qn = _vnorm(q)
-    if np.any(qn < 1e-7):
-        out = quat_from_two_vectors(
-            np.stack(np.broadcast_arrays(*a), -1),
-            np.stack(np.broadcast_arrays(*b), -1),
-            fallback,
+
+    p_n: FloatArray
+    v_n: FloatArray
+    Va: FloatArray
+    x_w_n: FloatArray
+    wind_n: FloatArray
+    vr_n: FloatArray
+    p_o_n: FloatArray
+    p_o_dot_n: FloatArray
+    obstacle_id: NDArray[np.int64]
+    is_uav: BoolArray
+    valid: BoolArray
+    in_box: BoolArray
+    p_g_n: FloatArray
+    p_g_dot_n: FloatArray
+
+
+class GuidanceWork(NamedTuple):
+    """Per-aircraft scratch of the kernels (no meaning between calls).
+
+    Attributes:
+        R: (n, 2, 3, 3) matrices.
+        v: (n, 10, 3) vectors.
+        q: (n, 4, 4) quaternions.
+    """
+
+    R: FloatArray
+    v: FloatArray
+    q: FloatArray
+
+    @classmethod
+    def empty(cls, n: int) -> GuidanceWork:
+        """Scratch for n aircraft."""
+        return cls(np.zeros((n, 2, 3, 3)), np.zeros((n, 10, 3)), np.zeros((n, 4, 4)))
+
+
+def _arr(a: ArrayLike, shape: tuple[int, ...], dtype: type = np.float64) -> NDArray:
+    """A fresh writable C-contiguous copy (one compiled type per field)."""
+    return np.array(np.broadcast_to(np.asarray(a, dtype), shape), dtype)
+
+
+def make_sensors(inp: GuidanceInput, config: GuidanceConfig) -> Sensors:
+    """Fill the defaults of a :class:`GuidanceInput` into a :class:`Sensors`.
+
+    ``wind_n`` zero; ``vr_n = v_n - wind_n``; no obstacles (K = 0); ``p_o_dot_n``
+    zero; ``obstacle_id`` 0..K-1; ``is_uav`` False; ``valid`` True; ``in_box`` from
+    :func:`detection_box`; flat ground ``[p_N, p_E, 0]`` moving with ``[v_N, v_E,
+    0]`` if ``p_g_n`` is None, ``p_g_dot_n`` zero if only it is None.
+    """
+    p_n = _arr(inp.p_n, np.shape(inp.p_n))
+    n = p_n.shape[0]
+    v_n = _arr(inp.v_n, (n, 3))
+    wind_n = np.zeros((n, 3)) if inp.wind_n is None else _arr(inp.wind_n, (n, 3))
+    vr_n = v_n - wind_n if inp.vr_n is None else _arr(inp.vr_n, (n, 3))
+    if inp.p_o_n is None:
+        p_o_n = np.zeros((n, 0, 3))
+    else:
+        p_o_n = _arr(inp.p_o_n, np.shape(inp.p_o_n))
+    K = p_o_n.shape[1]
+    p_o_dot_n = (
+        np.zeros((n, K, 3)) if inp.p_o_dot_n is None else _arr(inp.p_o_dot_n, (n, K, 3))
+    )
+    ids = _arr(
+        np.arange(K) if inp.obstacle_id is None else inp.obstacle_id, (n, K), np.int64
+    )
+    is_uav = _arr(False if inp.is_uav is None else inp.is_uav, (n, K), np.bool_)
+    valid = _arr(True if inp.valid is None else inp.valid, (n, K), np.bool_)
+    if inp.p_g_n is None:
+        p_g_n = p_n * np.array([1.0, 1.0, 0.0])
+        p_g_dot_n = v_n * np.array([1.0, 1.0, 0.0])
+    else:
+        p_g_n = _arr(inp.p_g_n, (n, 3))
+        p_g_dot_n = (
+            np.zeros((n, 3)) if inp.p_g_dot_n is None else _arr(inp.p_g_dot_n, (n, 3))
         )
-        return _cols(out)
-    q = tuple(c / qn for c in q)
-    if tiny.any():
-        q = tuple(np.where(tiny, e, c) for e, c in zip(IDENTITY, q))
-    return q
-
-
-def _pinv_apply(axis: int, s: FloatArray, inner: tuple, min_norm: float) -> tuple:
-    """``mat_vec(skew_pinv(x), inner)`` for x = s e_axis (one non-zero component)."""
-    n2 = np.maximum(s * s, min_norm * min_norm)
-    i0, i1, i2 = inner
-    z = np.zeros_like(s)
-    if axis == 0:  # x = (s, 0, 0): S+ = [[0,0,0],[0,0,s],[0,-s,0]] / n2
-        return (z, (s / n2) * i2, (-s / n2) * i1)
-    if axis == 1:  # x = (0, s, 0)
-        return ((-s / n2) * i2, z, (s / n2) * i0)
-    return ((s / n2) * i1, (-s / n2) * i0, z)  # x = (0, 0, s)
-
-
-class _FrameMats(NamedTuple):
-    """The frame a of a layer, precomputed once: R_a^n, its x axis, R_n^a."""
-
-    q: tuple  # q_na components
-    w: tuple  # w_na^a components
-    R: tuple  # R_a^n = quat_to_matrix(q_na), row-major 9-tuple
-    R_n_a: FloatArray  # (n, 3, 3) transposed view, as ``_frame_mats`` gives
-
-
-def _frame_ctx(frame: Frame) -> _FrameMats:
-    q = _cols(np.asarray(frame.q_na, np.float64))
-    R = _q2m(q)
-    return _FrameMats(
-        q, _cols(np.asarray(frame.w_na_a, np.float64)), R, _transpose(_m_array(R))
+    x_w_n = _arr(inp.x_w_n, (n, 3))
+    if inp.in_box is None:
+        in_box = np.zeros((n, K), bool)
+        y_box = np.zeros((n, K))
+        _detection_box_loop(
+            config.params, p_n, x_w_n, p_o_n, is_uav, valid, in_box, y_box
+        )
+    else:
+        in_box = _arr(inp.in_box, (n, K), np.bool_)
+    return Sensors(
+        p_n=p_n,
+        v_n=v_n,
+        Va=_arr(inp.Va, (n,)),
+        x_w_n=x_w_n,
+        wind_n=wind_n,
+        vr_n=vr_n,
+        p_o_n=p_o_n,
+        p_o_dot_n=p_o_dot_n,
+        obstacle_id=ids,
+        is_uav=is_uav,
+        valid=valid,
+        in_box=in_box,
+        p_g_n=p_g_n,
+        p_g_dot_n=p_g_dot_n,
     )
 
 
-def _los_rate_axis(
-    axis: int,
-    s: FloatArray,
-    Rq: tuple,
-    R_n_new: FloatArray,
-    fm: _FrameMats,
-    x_a: tuple,
-    x_dot_n: tuple,
-    min_norm: float,
-) -> tuple:
-    """:func:`los_rate` for ``x_new = s e_axis``, ``R_a_new = Rq^T``."""
-    cw = _cross(fm.w, x_a)
-    t1 = _mv_t(Rq, cw)
-    t2 = _mv_c(R_n_new, x_dot_n)
-    inner = (t1[0] - t2[0], t1[1] - t2[1], t1[2] - t2[2])
-    return _pinv_apply(axis, s, inner, min_norm)
+# --------------------------------------------------------------------------- kernels
+# Scratch slots (GuidanceWork) of one aircraft: the task kernels use R[0] (R_a^n),
+# R[1] (R_new^a), v[0..7] and q[0..2]; the composer (subsumption.py) keeps q[3] and
+# v[8] for the starting frame n.
 
 
-def _layer(active: BoolArray, q: tuple, w: tuple) -> LayerOutput:
-    """``_identity_where`` from component tuples."""
-    a = active[:, None]
-    q = np.where(a, _stack(q), IDENTITY)
-    w = np.where(a, _stack(w), 0.0)
-    return LayerOutput(q, w, active)
+@njit(cache=True)
+def _set3(out, x, y, z):
+    out[0], out[1], out[2] = x, y, z
 
 
-def los_rate(
-    x_new: FloatArray,
-    R_a_new: FloatArray,
-    R_n_new: FloatArray,
-    w_na_a: FloatArray,
-    x_a: FloatArray,
-    x_dot_n: FloatArray,
-    min_norm: float,
-) -> FloatArray:
-    """Line-of-sight rate of a frame that keeps x on a fixed axis (eqs. 7, 9, 13).
+@njit(cache=True)
+def _set_identity(q_out, w_out):
+    """The identity rotation and zero rate (an inactive layer)."""
+    q_out[0], q_out[1], q_out[2], q_out[3] = 1.0, 0.0, 0.0, 0.0
+    w_out[0], w_out[1], w_out[2] = 0.0, 0.0, 0.0
 
-    ``w_{a,new}^{new} = S^+(x^new) [R_a^new S(w_na^a) x^a - R_n^new x_dot^n]``.
-    With a = n (w_na = 0) and x = e = p_wp - p (x_dot = -v) this is eq. 7; with a = e
-    it is eq. 9; with a = c it is eq. 13 as corrected in PHYSICS §6.6, since
-    ``R_c^h S(w_ec^c) h^c + R_e^h S(w_ne^e) h^e = R_c^h S(w_nc^c) h^c``.
 
-    Args:
-        x_new: (n, 3) x in the new frame, on its target axis (e^e, c^c, h^h) [m].
-        R_a_new: (n, 3, 3) R_a^new.
-        R_n_new: (n, 3, 3) R_n^new.
-        w_na_a: (n, 3) rate of the frame a [rad/s].
-        x_a: (n, 3) x in a [m].
-        x_dot_n: (n, 3) rate of x in n [m/s].
-        min_norm: clamp on |x| inside S^+ [m] (§6.9).
+@njit(cache=True)
+def _los_rate_k(axis, s, q_l, R_a_n, w_na_a, x_a, x_dot_n, min_norm, work, i, w_out):
+    """Line-of-sight rate of a frame that keeps x on its axis ``axis`` (eqs. 7, 9, 13).
+
+    ``w_{a,new}^{new} = S^+(x^new) [R_a^new S(w_na^a) x^a - R_n^new x_dot^n]`` with
+    ``x^new = s e_axis``, ``R_new^a = R(q_l)``, ``R_n^new = R_a^new R_n^a``. With a = n
+    and x = e (x_dot = -v) this is eq. 7, with a = e eq. 9, with a = c eq. 13 as
+    corrected in PHYSICS §6.6 (``R_c^h S(w_ec^c) h^c + R_e^h S(w_ne^e) h^e =
+    R_c^h S(w_nc^c) h^c``). |x| is floored at ``min_norm`` inside S^+ (§6.9).
+    """
+    R_l, t1, t2, x_l = work.R[i, 1], work.v[i, 3], work.v[i, 4], work.v[i, 5]
+    quat_to_matrix_k(q_l, R_l)  # R_new^a
+    cross_k(w_na_a, x_a, t1)
+    mat_t_vec_k(R_l, t1, t1)  # R_a^new S(w_na^a) x^a
+    mat_t_vec_k(R_a_n, x_dot_n, t2)
+    mat_t_vec_k(R_l, t2, t2)  # R_n^new x_dot^n
+    for k in range(3):
+        t1[k] = t1[k] - t2[k]
+        x_l[k] = 0.0
+    x_l[axis] = s
+    skew_pinv_apply_k(x_l, t1, min_norm, w_out)
+
+
+# ------------------------------------------------------------------------- waypoint
+
+
+@njit(cache=True)
+def waypoint_switch_k(waypoints_n, R_sw, count, index, arrived, i, p_n):
+    """Advance aircraft i's waypoint when inside its switch radius (PHYSICS §6.2).
+
+    Switching at R_sw = delta keeps |e| >= delta (the shell H(delta, Delta) of Lemma 1),
+    before the singularity of eq. 7 at e = 0. Reaching the final one sets ``arrived``.
+    Updates ``index[i]`` and ``arrived[i]``; ``p_n`` is the (3,) position [m].
+    """
+    idx = index[i]
+    p_wp_n = waypoints_n[i, idx]
+    d0 = p_wp_n[0] - p_n[0]
+    d1 = p_wp_n[1] - p_n[1]
+    d2 = p_wp_n[2] - p_n[2]
+    reached = (
+        count[i] > 0
+        and not arrived[i]
+        and math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) < R_sw[i, idx]
+    )
+    if reached:
+        if idx >= count[i] - 1:
+            arrived[i] = True
+        else:
+            index[i] = idx + 1
+
+
+@njit(cache=True)
+def waypoint_task_k(gp, work, i, q_na, w_na_a, p_n, v_n, p_wp_n, q_out, w_out):
+    """Waypoint tracking, eqs. 4-7 (task 3), with the roll-free e-frame of §6.2.
+
+    Writes ``q_ae`` (q_ne for a = n) and ``w_ae_e``; ``paper_literal``: the literal
+    minimal rotation e1 -> e^a of eqs. 5-6.
+    """
+    R_a_n = work.R[i, 0]
+    e_n, e_a, minus_v = work.v[i, 0], work.v[i, 1], work.v[i, 2]
+    quat_to_matrix_k(q_na, R_a_n)
+    for k in range(3):
+        e_n[k] = p_wp_n[k] - p_n[k]  # eq. 4
+        minus_v[k] = -v_n[k]  # e_dot^n = -v^n
+    mat_t_vec_k(R_a_n, e_n, e_a)  # e^a = R_n^a e^n
+    if gp.paper_literal:  # eqs. 5-6 as printed
+        e1, e3 = work.v[i, 6], work.v[i, 7]
+        _set3(e1, 1.0, 0.0, 0.0)
+        _set3(e3, 0.0, 0.0, 1.0)
+        quat_from_two_vectors_k(e1, e_a, e3, True, _TWO_VECTORS_MIN_NORM, q_out)
+    else:  # eqs. 5-6, roll-free: q = q_z(chi) (x) q_y(gamma) (PHYSICS §6.2)
+        chi = math.atan2(e_a[1], e_a[0])
+        gam = math.atan2(-e_a[2], math.hypot(e_a[0], e_a[1]))
+        cz, sz = math.cos(0.5 * chi), math.sin(0.5 * chi)
+        cy, sy = math.cos(0.5 * gam), math.sin(0.5 * gam)
+        q_out[0] = cz * cy
+        q_out[1] = -(sz * sy)
+        q_out[2] = cz * sy
+        q_out[3] = sz * cy
+    s = norm3(e_n)  # eq. 4: e^e = [|e^n|, 0, 0]
+    # eq. 7 with the true S^+ and |e| >= e_min: w_ne^e = S^+(e^e) R_n^e v^n
+    _los_rate_k(0, s, q_out, R_a_n, w_na_a, e_a, minus_v, gp.e_min, work, i, w_out)
+
+
+# ------------------------------------------------------------------------ collision
+
+
+@njit(cache=True)
+def _box_y_k(x_w_n):
+    """The level y axis of the detection box: right of the horizontal projection of
+    x_w (``e3 x x_w``, normalised; e2 if x_w is vertical)."""
+    nx = max(norm3(x_w_n), 1e-12)
+    x0, x1 = x_w_n[0] / nx, x_w_n[1] / nx
+    y0, y1 = -x1, x0
+    ny = math.sqrt(y0 * y0 + y1 * y1)
+    if ny > 1e-9:
+        s = max(ny, 1e-12)
+        return y0 / s, y1 / s, 0.0
+    return 0.0, 1.0, 0.0
+
+
+@njit(cache=True)
+def detection_box_k(gp, p_n, x_w_n, p_o_n, is_uav):
+    """The §6.4 box test on one candidate's closest point, and its lateral offset.
+
+    Only for inputs without the world's ``in_box`` (synthetic tests): the compiled
+    driver gives the world's test. Buildings (Remark 2) in the horizontal plane: the
+    closest point within ``[-r_clear, L + r_clear]`` along the horizontal projection of
+    x_w and ``W + r_clear`` across. UAVs in 3-D: the protective sphere (centre =
+    closest point + r_uav unit(c)) meets ``[0, L] x [-W, W] x [-H, H]``, or the centre
+    is within ``uav_proximity``. Box axes: x = x_w, y level (:func:`_box_y_k`),
+    z = x x y.
 
     Returns:
-        (n, 3) w_{a,new}^{new} [rad/s], orthogonal to x_new.
+        ``(in_box, y_rel)``: the test (validity not applied) and the offset [m] along
+        the box y axis, < 0 on the left.
     """
-    inner = mat_vec(R_a_new, np.cross(w_na_a, x_a)) - mat_vec(R_n_new, x_dot_n)
-    return mat_vec(skew_pinv(x_new, min_norm=min_norm), inner)
+    nx = max(norm3(x_w_n), 1e-12)
+    x0, x1, x2 = x_w_n[0] / nx, x_w_n[1] / nx, x_w_n[2] / nx
+    y0, y1, y2 = _box_y_k(x_w_n)
+    z0, z1, z2 = x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0
+    r0, r1, r2 = p_o_n[0] - p_n[0], p_o_n[1] - p_n[1], p_o_n[2] - p_n[2]
+    y_rel = r0 * y0 + r1 * y1 + r2 * y2
+    L, W, H = gp.box_length, gp.box_half_width, gp.box_half_height
+    if not is_uav:  # buildings: horizontal, footprint inflated by r_clear
+        nxh = math.sqrt(x0 * x0 + x1 * x1)
+        if nxh > 1e-9:
+            s = max(nxh, 1e-12)
+            h0, h1 = x0 / s, x1 / s
+        else:
+            h0, h1 = 0.0, 0.0
+        along = r0 * h0 + r1 * h1
+        rc = gp.r_clear
+        return along >= -rc and along <= L + rc and abs(y_rel) <= W + rc, y_rel
+    # UAVs: sphere-box distance, in 3-D
+    d = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    f = gp.r_uav / max(d, 1e-12)
+    c0, c1, c2 = r0 + f * r0, r1 + f * r1, r2 + f * r2
+    cx = c0 * x0 + c1 * x1 + c2 * x2
+    cy = c0 * y0 + c1 * y1 + c2 * y2
+    cz = c0 * z0 + c1 * z1 + c2 * z2
+    dx = max(max(-cx, cx - L), 0.0)
+    dy = max(abs(cy) - W, 0.0)
+    dz = max(abs(cz) - H, 0.0)
+    hit = dx * dx + dy * dy + dz * dz <= gp.r_uav * gp.r_uav
+    return hit or d + gp.r_uav < gp.uav_proximity, y_rel
 
 
-def _frame_mats(frame: Frame) -> tuple[FloatArray, FloatArray]:
-    """(R_n_a, x_a_n): the matrix from n to a and a's x axis in n."""
-    R_a_n = quat_to_matrix(frame.q_na)
-    return _transpose(R_a_n), R_a_n[..., :, 0]
+@njit(cache=True)
+def _detection_box_loop(gp, p_n, x_w_n, p_o_n, is_uav, valid, in_box, y_rel):
+    for i in range(p_o_n.shape[0]):
+        for k in range(p_o_n.shape[1]):
+            hit, y = detection_box_k(gp, p_n[i], x_w_n[i], p_o_n[i, k], is_uav[i, k])
+            in_box[i, k] = hit and valid[i, k]
+            y_rel[i, k] = y
 
 
-# --------------------------------------------------------------------------- waypoint
+@njit(cache=True)
+def _cpa(r0, r1, r2, u0, u1, u2):
+    """Time and miss distance of the closest approach of the other at ``r - u t``
+    (r other minus own position, u own minus other velocity); t = 0 at rest."""
+    uu = u0 * u0 + u1 * u1 + u2 * u2
+    t = (r0 * u0 + r1 * u1 + r2 * u2) / max(uu, 1e-9) if uu > 1e-9 else 0.0
+    tp = max(t, 0.0)
+    m0, m1, m2 = r0 - u0 * tp, r1 - u1 * tp, r2 - u2 * tp
+    return t, math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+
+
+@njit(cache=True)
+def _candidate(gp, sens, i, k, vd0, vd1, vd2, V_g, y0, y1, y2):
+    """One obstacle candidate's figures for the §6.5 rules.
+
+    Returns:
+        ``(dist, centre_dist, sector_sign, can_activate, opening)``: |c^n| (Remark 2:
+        horizontal), the centre distance (+ r_uav for a UAV), s from the sector rule,
+        the activation test and the completion test.
+    """
+    p, v = sens.p_n[i], sens.v_n[i]
+    p_o, p_o_dot = sens.p_o_n[i, k], sens.p_o_dot_n[i, k]
+    uav = sens.is_uav[i, k]
+    c0, c1, c2r = p_o[0] - p[0], p_o[1] - p[1], p_o[2] - p[2]  # Lemma 2: c = p_o - p
+    c2 = 0.0 if gp.remark2 else c2r  # Remark 2: zero the z of c^n
+    dist = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    raw = math.sqrt(c0 * c0 + c1 * c1 + c2r * c2r)
+    centre_dist = raw + (gp.r_uav if uav else 0.0)
+    in_box = sens.in_box[i, k] and sens.valid[i, k]
+    y_box = c0 * y0 + c1 * y1 + c2r * y2
+    sign = -1.0 if y_box < 0.0 else 1.0  # §6.4: left sector -> pass right
+    if uav and gp.uav_side_right:
+        sign = -1.0
+    # §6.5: the velocity asked for by the layers below against the obstacle's
+    vo0, vo1, vo2 = (p_o_dot[0], p_o_dot[1], p_o_dot[2]) if uav else (0.0, 0.0, 0.0)
+    closing = (vd0 - vo0) * c0 + (vd1 - vo1) * c1 + (vd2 - vo2) * c2
+    scale = V_g * dist
+    can_activate = in_box and closing > gp.activate_closing * scale
+    opening = closing <= -gp.complete_opening * scale
+    if gp.uav_cpa and uav:  # moving obstacles: closest approach of the centres (3-D)
+        f = 1.0 + gp.r_uav / max(raw, 1e-9)
+        r0, r1, r2 = c0 * f, c1 * f, c2r * f
+        T, d = gp.uav_cpa_horizon, gp.uav_cpa_miss
+        t_des, m_des = _cpa(
+            r0, r1, r2, vd0 - p_o_dot[0], vd1 - p_o_dot[1], vd2 - p_o_dot[2]
+        )
+        t_act, m_act = _cpa(
+            r0, r1, r2, v[0] - p_o_dot[0], v[1] - p_o_dot[1], v[2] - p_o_dot[2]
+        )
+        threat = (t_des > 0.0 and t_des < T and m_des < d) or (
+            t_act > 0.0 and t_act < T and m_act < d
+        )
+        h = gp.uav_cpa_release
+        can_activate = in_box and threat
+        opening = t_des <= 0.0 or t_des >= h * T or m_des >= h * d
+    return dist, centre_dist, sign, can_activate, opening
+
+
+@njit(cache=True)
+def collision_task_k(
+    gp, sens, i, latch_id, latch_is_uav, latch_sign, work, q_na, w_na_a, q_out, w_out
+):
+    """Collision avoidance, eqs. 8-11 (task 2), with the §6.4-6.5 rules, aircraft i.
+
+    Latching, sector sign and completion (§6.5) with v_des = V_g x_a^n, the velocity
+    the layers below ask for, and v_o the obstacle's velocity (0 for buildings):
+
+    * activate on the closest candidate in the box that is closing,
+      ``(v_des - v_o).c^n > activate_closing V_g |c^n|``; its sign s is latched from
+      the sector rule (closest point left of x_w -> s = -1 -> pass right);
+    * re-latch to a new such candidate only below ``switch_ratio`` x the current
+      distance; with a building latched, UAVs only within ``uav_ignore_factor r_uav``
+      (centre distance); with a UAV latched that is not that close, a closing
+      building in the box takes over at once (``building_preempts_uav``);
+    * complete when ``(v_des - v_o).c^n <= -complete_opening V_g |c^n|``, when
+      ``|c^n| > complete_range_factor L_box``, or when the latched one is gone.
+
+    ``uav_cpa``: UAV activation / completion from the closest point of approach; a
+    threatening UAV is never ignored and yields only to a closer building.
+
+    Updates the latch ``latch_id[i]``, ``latch_is_uav[i]``, ``latch_sign[i]``; writes
+    ``q_ac``, ``w_ac_c``.
+
+    Returns:
+        The layer's activity.
+    """
+    K = sens.p_o_n.shape[1]
+    R_a_n = work.R[i, 0]
+    quat_to_matrix_k(q_na, R_a_n)
+    V_g = norm3(sens.v_n[i])
+    # §6.5: v_des = V_g x_a^n, x_a^n the first column of R_a^n
+    vd0, vd1, vd2 = V_g * R_a_n[0, 0], V_g * R_a_n[1, 0], V_g * R_a_n[2, 0]
+    y0, y1, y2 = _box_y_k(sens.x_w_n[i])
+    l_id, l_uav = latch_id[i], latch_is_uav[i]
+    cpa = gp.uav_cpa
+    uav_near = gp.uav_ignore_factor * gp.r_uav
+
+    # the latched obstacle among the candidates
+    j_l = -1
+    if l_id >= 0:
+        for k in range(K):
+            if (
+                sens.valid[i, k]
+                and sens.obstacle_id[i, k] == l_id
+                and sens.is_uav[i, k] == l_uav
+            ):
+                j_l = k
+                break
+    keep = False
+    cur_dist = math.inf
+    centre_l = 0.0
+    if j_l >= 0:
+        cur_dist, centre_l, _, _, opening = _candidate(
+            gp, sens, i, j_l, vd0, vd1, vd2, V_g, y0, y1, y2
+        )
+        complete = opening or cur_dist > gp.complete_range_factor * gp.box_length
+        keep = not complete
+
+    # new candidates: the closest eligible one (and the closest eligible building)
+    bld_latched = keep and not l_uav
+    j_c, best, sign_c = -1, math.inf, 0.0
+    j_b, best_b, sign_b = -1, math.inf, 0.0
+    for k in range(K):
+        dist, centre, sign, can, _ = _candidate(
+            gp, sens, i, k, vd0, vd1, vd2, V_g, y0, y1, y2
+        )
+        uav = sens.is_uav[i, k]
+        # with "cpa", a UAV on a predicted near miss is never ignored
+        ignored = bld_latched and uav and centre >= uav_near and not cpa
+        if can and not ignored:
+            if dist < best:
+                j_c, best, sign_c = k, dist, sign
+            if not uav and dist < best_b:
+                j_b, best_b, sign_b = k, dist, sign
+    switch = j_c >= 0 and (
+        not keep or (best < gp.switch_ratio * cur_dist and j_c != j_l)
+    )
+    # the mirror of the rule above: with a UAV latched that is not close, a building
+    # in the box that is closing takes over at once (buildings do not move away)
+    if gp.building_preempts_uav:
+        preempt = keep and l_uav and centre_l >= uav_near and j_b >= 0
+        if cpa:  # a threatening UAV yields only to a building that is closer
+            preempt = preempt and best_b < cur_dist
+        if preempt:
+            j_c, sign_c = j_b, sign_b
+            switch = True
+    on = keep or switch
+    j = j_c if switch else j_l
+    if switch:
+        latch_sign[i] = sign_c
+    elif not keep:
+        latch_sign[i] = 0.0
+    if not on:
+        latch_id[i], latch_is_uav[i] = -1, False
+        _set_identity(q_out, w_out)
+        return False
+    latch_id[i], latch_is_uav[i] = sens.obstacle_id[i, j], sens.is_uav[i, j]
+    s = latch_sign[i]
+
+    c_n, c_a, c_dot_n = work.v[i, 0], work.v[i, 1], work.v[i, 2]
+    p_o, p_o_dot = sens.p_o_n[i, j], sens.p_o_dot_n[i, j]
+    p, v = sens.p_n[i], sens.v_n[i]
+    for k in range(3):
+        c_n[k] = p_o[k] - p[k]  # Lemma 2: c^n = p_o^n - p^n
+        c_dot_n[k] = p_o_dot[k] - v[k]  # c_dot^n = p_o_dot^n - v^n (sliding point)
+    if gp.remark2:  # Remark 2: zero the z of c^n (and of its rate)
+        c_n[2] = 0.0
+        c_dot_n[2] = 0.0
+    mat_t_vec_k(R_a_n, c_n, c_a)  # eq. 11 corrected: c^e = R_n^e c^n
+    axis, e3 = work.v[i, 6], work.v[i, 7]
+    _set3(axis, 0.0, s, 0.0)
+    _set3(e3, 0.0, 0.0, 1.0)
+    quat_from_two_vectors_k(axis, c_a, e3, True, _TWO_VECTORS_MIN_NORM, q_out)  # 8, 10
+    c_c = s * norm3(c_n)  # eq. 11: c^c = [0, s|c^e|, 0]
+    # eq. 9: w_ec^c = S^+(c^c) [R_e^c S(w_ne^e) R_n^e c^n - R_n^c c_dot^n]
+    _los_rate_k(1, c_c, q_out, R_a_n, w_na_a, c_a, c_dot_n, gp.c_min, work, i, w_out)
+    return True
+
+
+# --------------------------------------------------------------------------- ground
+
+
+@njit(cache=True)
+def ground_task_k(gp, sens, i, ground_active, work, q_na, w_na_a, q_out, w_out):
+    """Ground avoidance, eqs. 12-15 (task 1), eq. 13 corrected (PHYSICS §6.6).
+
+    Activate when the predicted AGL ``AGL - max(0, v_D) t_lookahead <= h_safe`` and the
+    frame below descends (``x_a^n . e3 > descend_on``); complete when it no longer
+    descends (``x_a^n . e3 <= descend_off``). AGL is ``h_D`` with Remark 2, else |h^n|.
+    ``ground_active[i]`` is the hysteresis (updated); writes ``q_ah``, ``w_ah_h``.
+
+    Returns:
+        The layer's activity.
+    """
+    p, v = sens.p_n[i], sens.v_n[i]
+    p_g, p_g_dot = sens.p_g_n[i], sens.p_g_dot_n[i]
+    h_n, h_a, h_dot_n = work.v[i, 0], work.v[i, 1], work.v[i, 2]
+    for k in range(3):
+        h_n[k] = p_g[k] - p[k]  # Lemma 3: h^n = p_g^n - p^n
+        h_dot_n[k] = p_g_dot[k] - v[k]
+    if gp.remark2:  # Remark 2: zero x, y of h^n
+        h_n[0], h_n[1] = 0.0, 0.0
+        h_dot_n[0], h_dot_n[1] = 0.0, 0.0
+        agl = h_n[2]
+    else:
+        agl = norm3(h_n)
+    R_a_n = work.R[i, 0]
+    quat_to_matrix_k(q_na, R_a_n)
+    agl_pred = agl - max(v[2], 0.0) * gp.t_lookahead  # §6.6
+    descends = R_a_n[2, 0]  # x_a^n . e3
+    if ground_active[i]:
+        active = descends > gp.descend_off
+    else:
+        active = agl_pred <= gp.h_safe and descends > gp.descend_on
+    ground_active[i] = active
+    if not active:  # not near the ground: the identity, exactly
+        _set_identity(q_out, w_out)
+        return False
+    mat_t_vec_k(R_a_n, h_n, h_a)  # eq. 15: h^c = R_e^c R_n^e h^n
+    e3, e2 = work.v[i, 6], work.v[i, 7]
+    _set3(e3, 0.0, 0.0, 1.0)
+    _set3(e2, 0.0, 1.0, 0.0)
+    quat_from_two_vectors_k(e3, h_a, e2, True, _TWO_VECTORS_MIN_NORM, q_out)  # 12, 14
+    h_h = norm3(h_n)  # eq. 15: h^h = [0, 0, |h^c|]
+    # eq. 13 corrected (§6.6): S^+(h^h)[R_c^h S(w_ec^c) h^c + R_e^h S(w_ne^e) h^e
+    #                                   - R_n^h h_dot^n], via R_c^h S(w_nc^c) h^c
+    _los_rate_k(2, h_h, q_out, R_a_n, w_na_a, h_a, h_dot_n, gp.c_min, work, i, w_out)
+    return True
+
+
+# ----------------------------------------------------------------------------- wind
+
+
+@njit(cache=True)
+def wind_task_k(
+    gp, sens, i, dt, wind_x, wind_x_dot, wind_init, work, q_na, w_na_a, q_out, w_out
+):
+    """Wind compensation, eqs. 16-17 with the axis expressed in h (PHYSICS §6.7).
+
+    q_hd is the crab rotation from the ground velocity to the air velocity, with its
+    axis k re-expressed in h (``quat_from_two_vectors(R_n^h v^n, R_n^h v_r^n)``, which
+    is eqs. 16-17 with ``k^h = R_n^h k^n``). With ``wind_exact_triangle`` it is instead
+    the minimal rotation from e1 to R_n^h x_d, x_d from ``V_a x_d = V_g x_h - w``.
+    It passes through the §6.8 filter on ``wind_x[i]`` (sign-continuous with it),
+    renormalised, and ``w_hd^d = 2 vec(q_f* (x) q_f_dot)``. The filter steps also when
+    ``wind_compensation`` is off (the layer is then inactive).
+
+    Returns:
+        The layer's activity.
+    """
+    R_a_n = work.R[i, 0]
+    quat_to_matrix_k(q_na, R_a_n)
+    a, b, e3 = work.v[i, 0], work.v[i, 1], work.v[i, 7]
+    _set3(e3, 0.0, 0.0, 1.0)
+    q_raw = work.q[i, 0]
+    if gp.wind_exact_triangle:
+        w_n = sens.wind_n[i]
+        x0, x1, x2 = R_a_n[0, 0], R_a_n[1, 0], R_a_n[2, 0]  # x_a^n
+        Va = max(sens.Va[i], 1e-6)
+        xw = x0 * w_n[0] + x1 * w_n[1] + x2 * w_n[2]
+        disc = max(
+            xw * xw - (w_n[0] * w_n[0] + w_n[1] * w_n[1] + w_n[2] * w_n[2]) + Va * Va,
+            0.0,
+        )
+        V_g = xw + math.sqrt(disc)  # wind triangle, §6.7
+        _set3(
+            a,
+            (V_g * x0 - w_n[0]) / Va,
+            (V_g * x1 - w_n[1]) / Va,
+            (V_g * x2 - w_n[2]) / Va,
+        )  # x_d^n
+        mat_t_vec_k(R_a_n, a, b)
+        _set3(a, 1.0, 0.0, 0.0)
+    else:  # eqs. 16-17: angle and axis of v -> v_r, axis expressed in h (§6.7)
+        mat_t_vec_k(R_a_n, sens.v_n[i], a)
+        mat_t_vec_k(R_a_n, sens.vr_n[i], b)
+    quat_from_two_vectors_k(a, b, e3, True, _TWO_VECTORS_MIN_NORM, q_raw)
+    init = wind_init[i]
+    x, x_dot = wind_x[i], wind_x_dot[i]
+    if not init:
+        quat_make_continuous_k(q_raw, x, q_raw)
+    coef = filter_coefficients_k(
+        gp.wind_filter_omega, dt, gp.filter_zeta, gp.filter_semi_implicit
+    )
+    filter_step_k(x, x_dot, init, q_raw, coef)  # §6.8
+    wind_init[i] = False
+    nq = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2] + x[3] * x[3])
+    q_f, q_f_dot, conj = work.q[i, 1], work.q[i, 2], work.q[i, 0]
+    for k in range(4):
+        q_f[k] = x[k] / nq
+    d = q_f[0] * x_dot[0] + q_f[1] * x_dot[1] + q_f[2] * x_dot[2] + q_f[3] * x_dot[3]
+    for k in range(4):
+        q_f_dot[k] = (x_dot[k] - q_f[k] * d) / nq
+    quat_conjugate_k(q_f, conj)
+    quat_multiply_k(conj, q_f_dot, conj)
+    w0, w1, w2 = 2.0 * conj[1], 2.0 * conj[2], 2.0 * conj[3]  # §6.7
+    if not gp.wind_compensation:
+        _set_identity(q_out, w_out)
+        return False
+    active = q_f[0] != 1.0 or w0 != 0.0 or w1 != 0.0 or w2 != 0.0
+    if not active:
+        _set_identity(q_out, w_out)
+        return False
+    for k in range(4):
+        q_out[k] = q_f[k]
+    _set3(w_out, w0, w1, w2)
+    return True
+
+
+# ------------------------------------------------------------------------- residual
+
+
+@njit(cache=True)
+def _clip_rotvec_k(max_angle, rotvec, out):
+    """out = rotvec scaled down to at most ``max_angle`` [rad]; non-finite -> zero."""
+    r0, r1, r2 = rotvec[0], rotvec[1], rotvec[2]
+    if not (math.isfinite(r0) and math.isfinite(r1) and math.isfinite(r2)):
+        r0, r1, r2 = 0.0, 0.0, 0.0
+    ang = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    scale = max_angle / max(ang, 1e-300) if ang > max_angle else 1.0
+    _set3(out, r0 * scale, r1 * scale, r2 * scale)
+
+
+@njit(cache=True)
+def residual_task_k(
+    gp, i, r, dt, res_q_prev, res_x, res_x_dot, res_init, work, rotvec, q_out, w_out
+):
+    """Residual slot r of aircraft i: an outside rotation vector ``rotvec`` (3,) [rad].
+
+    Clipped to ``residual_max_angle`` (a non-finite one counts as zero), turned into
+    ``quat_from_rotvec``; its rate is zero, or with ``residual_difference`` the §6.8
+    filtered difference ``rotvec(q_prev* (x) q) / dt`` (state ``res_*[i, r]``). A zero
+    residual is inactive: the identity, bit for bit.
+
+    Returns:
+        The layer's activity.
+    """
+    rv = work.v[i, 0]
+    _clip_rotvec_k(gp.residual_max_angle, rotvec, rv)
+    quat_from_rotvec_k(rv, q_out)
+    if gp.residual_difference:
+        w_raw, dq = work.v[i, 1], work.q[i, 0]
+        q_prev = res_q_prev[i, r]
+        init = res_init[i, r]
+        quat_conjugate_k(q_prev, dq)
+        quat_multiply_k(dq, q_out, dq)
+        quat_to_rotvec_k(dq, w_raw)
+        for k in range(3):
+            w_raw[k] = 0.0 if init else w_raw[k] / dt  # no jump on (re)start
+        coef = filter_coefficients_k(
+            gp.residual_filter_omega, dt, gp.filter_zeta, gp.filter_semi_implicit
+        )
+        x = res_x[i, r]
+        filter_step_k(x, res_x_dot[i, r], init, w_raw, coef)
+        res_init[i, r] = False
+        for k in range(4):
+            q_prev[k] = q_out[k]
+        _set3(w_out, x[0], x[1], x[2])
+    else:
+        _set3(w_out, 0.0, 0.0, 0.0)
+    active = (
+        rv[0] != 0.0
+        or rv[1] != 0.0
+        or rv[2] != 0.0
+        or w_out[0] != 0.0
+        or w_out[1] != 0.0
+        or w_out[2] != 0.0
+    )
+    if not active:
+        _set_identity(q_out, w_out)
+    return active
+
+
+# ------------------------------------------------------------------ batched wrappers
+
+
+def _layer_arrays(n: int) -> tuple[FloatArray, FloatArray, BoolArray]:
+    return np.zeros((n, 4)), np.zeros((n, 3)), np.zeros(n, bool)
+
+
+def _frame(frame: Frame, n: int) -> tuple[FloatArray, FloatArray]:
+    return _arr(frame.q_na, (n, 4)), _arr(frame.w_na_a, (n, 3))
+
+
+@njit(cache=True)
+def _waypoint_switch_loop(waypoints_n, R_sw, count, index, arrived, p_n):
+    for i in range(p_n.shape[0]):
+        waypoint_switch_k(waypoints_n, R_sw, count, index, arrived, i, p_n[i])
 
 
 def waypoint_switch(state: WaypointState, p_n: FloatArray) -> WaypointState:
@@ -674,16 +1252,19 @@ def waypoint_switch(state: WaypointState, p_n: FloatArray) -> WaypointState:
     Returns:
         The new state.
     """
-    idx = state.index
-    r = np.arange(len(idx))
-    p_wp_n = state.waypoints_n[r, idx]
-    r_sw = state.R_sw[r, idx]
-    reached = (state.count > 0) & ~state.arrived & (_norm(p_wp_n - p_n) < r_sw)
-    last = idx >= state.count - 1
-    return state._replace(
-        index=np.where(reached & ~last, idx + 1, idx),
-        arrived=state.arrived | (reached & last),
+    n = len(state.index)
+    index = _arr(state.index, (n,), np.int64)
+    arrived = _arr(state.arrived, (n,), np.bool_)
+    wp = np.asarray(state.waypoints_n, np.float64)
+    _waypoint_switch_loop(
+        _arr(wp, wp.shape),
+        _arr(state.R_sw, wp.shape[:2]),
+        _arr(state.count, (n,), np.int64),
+        index,
+        arrived,
+        _arr(p_n, (n, 3)),
     )
+    return state._replace(index=index, arrived=arrived)
 
 
 def waypoint_target(state: WaypointState) -> FloatArray:
@@ -691,14 +1272,15 @@ def waypoint_target(state: WaypointState) -> FloatArray:
     return state.waypoints_n[np.arange(len(state.index)), state.index]
 
 
-def _roll_free_quat(e_a: FloatArray) -> FloatArray:
-    """q = q_z(chi) (x) q_y(gamma) with x along e, no roll (PHYSICS §6.2)."""
-    chi = np.arctan2(e_a[:, 1], e_a[:, 0])
-    gam = np.arctan2(-e_a[:, 2], np.hypot(e_a[:, 0], e_a[:, 1]))
-    z = np.zeros_like(chi)
-    q_z = np.stack((np.cos(0.5 * chi), z, z, np.sin(0.5 * chi)), -1)
-    q_y = np.stack((np.cos(0.5 * gam), z, np.sin(0.5 * gam), z), -1)
-    return quat_multiply(q_z, q_y)
+@njit(cache=True)
+def _waypoint_loop(gp, work, q_na, w_na_a, p_n, v_n, p_wp_n, active, q, w):
+    for i in range(p_n.shape[0]):
+        if active[i]:
+            waypoint_task_k(
+                gp, work, i, q_na[i], w_na_a[i], p_n[i], v_n[i], p_wp_n[i], q[i], w[i]
+            )
+        else:
+            _set_identity(q[i], w[i])
 
 
 def waypoint_task(
@@ -722,59 +1304,32 @@ def waypoint_task(
     Returns:
         ``q_ae`` (q_ne for a = n), ``w_ae_e`` and ``active``.
     """
-    n = p_n.shape[0]
-    active = np.ones(n, bool) if active is None else np.asarray(active, bool)
-    fm = _frame_ctx(frame)
-    e_n = _cols(np.asarray(p_wp_n, np.float64) - p_n)  # eq. 4
-    e_a = _mv_t(fm.R, e_n)
-    if config.paper_literal:
-        q_ae = _q_from_two(tuple(E1), e_a, E3)  # eqs. 5-6 as printed
-    else:
-        q_ae = _roll_free_q(e_a)  # eqs. 5-6, roll-free (PHYSICS §6.2)
-    s = _vnorm(e_n)  # eq. 4: e^e = [|e^n|, 0, 0]
-    Rq = _q2m(q_ae)
-    R_n_e = _transpose(_m_array(Rq)) @ fm.R_n_a
-    # eq. 7 with the true S^+ and |e| >= e_min: w_ne^e = S^+(e^e) R_n^e v^n
-    v = _cols(-np.asarray(v_n, np.float64))
-    w_ae_e = _los_rate_axis(0, s, Rq, R_n_e, fm, e_a, v, config.e_min)
-    return _layer(active, q_ae, w_ae_e)
-
-
-def _roll_free_q(e_a: tuple) -> tuple:
-    """:func:`_roll_free_quat` as a 4-tuple (q_z (x) q_y written out)."""
-    chi = np.arctan2(e_a[1], e_a[0])
-    gam = np.arctan2(-e_a[2], np.hypot(e_a[0], e_a[1]))
-    cz, sz = np.cos(0.5 * chi), np.sin(0.5 * chi)
-    cy, sy = np.cos(0.5 * gam), np.sin(0.5 * gam)
-    return (cz * cy, -(sz * sy), cz * sy, sz * cy)
-
-
-# --------------------------------------------------------------------------- collision
-
-
-def _box_axes(x_w_n: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Roll-free box axes from x_w: x = x_w, y = right and level, z = x × y."""
-    x = x_w_n / np.maximum(_norm(x_w_n), 1e-12)[:, None]
-    y = np.cross(E3, x)  # right of the horizontal projection of x_w
-    ny = _norm(y)
-    y = np.where((ny > 1e-9)[:, None], y / np.maximum(ny, 1e-12)[:, None], E2)
-    return x, y, np.cross(x, y)
+    n = np.shape(p_n)[0]
+    act = np.ones(n, bool) if active is None else _arr(active, (n,), np.bool_)
+    q, w, _ = _layer_arrays(n)
+    q_na, w_na = _frame(frame, n)
+    _waypoint_loop(
+        config.params,
+        GuidanceWork.empty(n),
+        q_na,
+        w_na,
+        _arr(p_n, (n, 3)),
+        _arr(v_n, (n, 3)),
+        _arr(p_wp_n, (n, 3)),
+        act,
+        q,
+        w,
+    )
+    return LayerOutput(q, w, act)
 
 
 def detection_box(
     inp: GuidanceInput, config: GuidanceConfig
 ) -> tuple[BoolArray, FloatArray]:
-    """The §6.4 box test on the candidates' closest points, and their lateral offset.
+    """The §6.4 box test on the candidates' closest points (:func:`detection_box_k`),
+    for inputs without the world's test; and the candidates' lateral offset.
 
-    Buildings (extruded footprints, Remark 2) are tested in the horizontal plane: the
-    closest point within ``[-r_clear, L + r_clear]`` along the horizontal projection of
-    x_w and within ``W + r_clear`` across. UAVs in 3-D: the protective sphere (centre =
-    closest point + r_uav * unit(c)) meets the box ``[0, L] x [-W, W] x [-H, H]``, or
-    the centre distance is below ``uav_proximity``. If ``inp.in_box`` is given it
-    replaces the point test.
-
-    The box is fixed to the wind frame's direction x_w; its y axis is level (right of
-    the horizontal projection of x_w), so that banking does not swing the box.
+    If ``inp.in_box`` is given it replaces the point test (masked by validity).
 
     Args:
         inp: guidance input with candidates.
@@ -784,33 +1339,39 @@ def detection_box(
         ``in_box`` (n, K) bool (valid ones only) and ``y_box`` (n, K) lateral offset of
         the closest point [m], < 0 on the left.
     """
-    x_b, y_b, z_b = _box_axes(inp.x_w_n)
-    rel = inp.p_o_n - inp.p_n[:, None, :]  # (n, K, 3) [self, candidate, xyz]
-    y_rel = np.einsum("nkj,nj->nk", rel, y_b)
-    if inp.in_box is not None:
-        return np.asarray(inp.in_box, bool) & inp.valid, y_rel
-    L, W, H = config.box_length, config.box_half_width, config.box_half_height
-    # buildings: horizontal, footprint inflated by r_clear
-    xh = x_b.copy()
-    xh[:, 2] = 0.0
-    nxh = _norm(xh)
-    xh = np.where((nxh > 1e-9)[:, None], xh / np.maximum(nxh, 1e-12)[:, None], 0.0)
-    along_h = np.einsum("nkj,nj->nk", rel, xh)
-    rc = config.r_clear
-    bld = (along_h >= -rc) & (along_h <= L + rc) & (np.abs(y_rel) <= W + rc)
-    # UAVs: sphere-box distance, in 3-D
-    d = _norm(rel)
-    centre = rel + config.r_uav * rel / np.maximum(d, 1e-12)[..., None]
-    cx = np.einsum("nkj,nj->nk", centre, x_b)
-    cy = np.einsum("nkj,nj->nk", centre, y_b)
-    cz = np.einsum("nkj,nj->nk", centre, z_b)
-    dx = np.maximum(np.maximum(-cx, cx - L), 0.0)
-    dy = np.maximum(np.abs(cy) - W, 0.0)
-    dz = np.maximum(np.abs(cz) - H, 0.0)
-    uav = (dx * dx + dy * dy + dz * dz <= config.r_uav**2) | (
-        d + config.r_uav < config.uav_proximity
+    p_n = _arr(inp.p_n, np.shape(inp.p_n))
+    n = p_n.shape[0]
+    p_o_n = _arr(inp.p_o_n, np.shape(inp.p_o_n))
+    K = p_o_n.shape[1]
+    valid = _arr(True if inp.valid is None else inp.valid, (n, K), np.bool_)
+    is_uav = _arr(False if inp.is_uav is None else inp.is_uav, (n, K), np.bool_)
+    in_box, y_box = np.zeros((n, K), bool), np.zeros((n, K))
+    _detection_box_loop(
+        config.params, p_n, _arr(inp.x_w_n, (n, 3)), p_o_n, is_uav, valid, in_box, y_box
     )
-    return np.where(inp.is_uav, uav, bld) & inp.valid, y_rel
+    if inp.in_box is not None:
+        in_box = _arr(inp.in_box, (n, K), np.bool_) & valid
+    return in_box, y_box
+
+
+@njit(cache=True)
+def _collision_loop(
+    gp, sens, latch_id, latch_is_uav, latch_sign, work, q_na, w_na_a, q, w, active
+):
+    for i in range(sens.p_n.shape[0]):
+        active[i] = collision_task_k(
+            gp,
+            sens,
+            i,
+            latch_id,
+            latch_is_uav,
+            latch_sign,
+            work,
+            q_na[i],
+            w_na_a[i],
+            q[i],
+            w[i],
+        )
 
 
 def collision_task(
@@ -819,27 +1380,8 @@ def collision_task(
     latch: CollisionLatch,
     config: GuidanceConfig,
 ) -> tuple[LayerOutput, CollisionLatch]:
-    """Collision avoidance, eqs. 8-11 (task 2), with the §6.4-6.5 rules.
-
-    Activation, latching, sector sign and completion (§6.5), with v_des = V_g x_a^n the
-    velocity asked for by the layers below and v_o the obstacle's velocity (0 for
-    buildings, ``p_o_dot_n`` for UAVs):
-
-    * activate on the closest candidate that is in the box and closing,
-      ``(v_des - v_o).c^n > activate_closing V_g |c^n|``; its sign s is latched from the
-      sector rule (closest point left of x_w -> s = -1 -> pass right);
-    * re-latch to a new such candidate only below ``switch_ratio`` x the current
-      distance; with a building latched, UAVs only within ``uav_ignore_factor r_uav``
-      (centre distance); with a UAV latched that is not that close, a closing
-      building in the box takes over at once (``building_preempts_uav``);
-    * complete when ``(v_des - v_o).c^n <= -complete_opening V_g |c^n|``, when
-      ``|c^n| > complete_range_factor L_box``, or when the latched one is gone from the
-      candidates.
-
-    For UAV obstacles with ``uav_activation="cpa"`` (an option), activation and
-    completion use the closest point of approach instead (see :class:`GuidanceConfig`),
-    a threatening UAV is never ignored while a building is latched, and it yields only
-    to a building that is closer. ``uav_side="right"`` fixes s = -1 for UAVs.
+    """Collision avoidance, eqs. 8-11 (task 2), with the §6.4-6.5 rules
+    (:func:`collision_task_k`).
 
     Args:
         frame: the frame a before this layer (e for the paper's order).
@@ -850,173 +1392,35 @@ def collision_task(
     Returns:
         (``q_ac``, ``w_ac_c``, ``active``) and the new latch.
     """
-    n = inp.p_n.shape[0]
-    if inp.p_o_n is None or np.shape(inp.p_o_n)[1] == 0:
-        return _identity_where(
-            np.zeros(n, bool), np.tile(IDENTITY, (n, 1)), np.zeros((n, 3))
-        ), CollisionLatch.empty(n)
-    p_o_n = np.asarray(inp.p_o_n, np.float64)
-    K = p_o_n.shape[1]
-    p_o_dot_n = (
-        np.zeros_like(p_o_n)
-        if inp.p_o_dot_n is None
-        else np.asarray(inp.p_o_dot_n, np.float64)
+    sens = make_sensors(inp, config)
+    n = sens.p_n.shape[0]
+    q, w, act = _layer_arrays(n)
+    q_na, w_na = _frame(frame, n)
+    lid = _arr(latch.obstacle_id, (n,), np.int64)
+    luav = _arr(latch.is_uav, (n,), np.bool_)
+    lsign = _arr(latch.sign, (n,))
+    _collision_loop(
+        config.params,
+        sens,
+        lid,
+        luav,
+        lsign,
+        GuidanceWork.empty(n),
+        q_na,
+        w_na,
+        q,
+        w,
+        act,
     )
-    valid = np.ones((n, K), bool) if inp.valid is None else np.asarray(inp.valid, bool)
-    is_uav = (
-        np.zeros((n, K), bool) if inp.is_uav is None else np.asarray(inp.is_uav, bool)
-    )
-    ids = (
-        np.broadcast_to(np.arange(K), (n, K))
-        if inp.obstacle_id is None
-        else np.asarray(inp.obstacle_id, np.int64)
-    )
-    inp = inp._replace(p_o_n=p_o_n, valid=valid, is_uav=is_uav)
+    return LayerOutput(q, w, act), CollisionLatch(lid, luav, lsign)
 
-    c_raw = p_o_n - inp.p_n[:, None, :]
-    c_n = c_raw  # (n, K, 3); Lemma 2: c^n = p_o^n - p^n
-    c_dot_n = (
-        p_o_dot_n - inp.v_n[:, None, :]
-    )  # c_dot^n = p_o_dot^n - v^n (sliding point)
-    if config.remark2:  # Remark 2: zero the z of c^n (and of its rate)
-        c_n = c_n * np.array([1.0, 1.0, 0.0])
-        c_dot_n = c_dot_n * np.array([1.0, 1.0, 0.0])
-    dist = _norm(c_n)  # (n, K)
-    centre_dist = _norm(c_raw) + np.where(is_uav, config.r_uav, 0)
-    if inp.in_box is not None:  # the world's box test: only the lateral offset here
-        in_box = np.asarray(inp.in_box, bool) & valid
-        y_box = np.einsum("nkj,nj->nk", c_raw, _box_y(inp.x_w_n))
-    else:
-        in_box, y_box = detection_box(inp, config)
-    sector_sign = np.where(y_box < 0.0, -1.0, 1.0)  # §6.4: left sector -> pass right
 
-    fm = _frame_ctx(frame)
-    x_a_n = fm.R_n_a[:, 0, :]  # a's x axis in n (the first column of R_a^n)
-    V_g = _norm(inp.v_n)
-    v_des = V_g[:, None] * x_a_n  # §6.5: velocity the lower layers ask for
-    v_o = np.where(is_uav[..., None], p_o_dot_n, 0.0)
-    closing = np.einsum("nkj,nkj->nk", v_des[:, None, :] - v_o, c_n)
-    scale = V_g[:, None] * dist
-    can_activate = in_box & (closing > config.activate_closing * scale)
-    opening = closing <= -config.complete_opening * scale
-    if config.uav_activation == "cpa" and is_uav.any():
-        # moving obstacles: closest point of approach of the centres (3-D)
-        r_c = c_raw * (1.0 + config.r_uav / np.maximum(_norm(c_raw), 1e-9))[..., None]
-        T, d = config.uav_cpa_horizon, config.uav_cpa_miss
-        t_des, m_des = _cpa(r_c, v_des[:, None, :] - p_o_dot_n)
-        t_act, m_act = _cpa(r_c, inp.v_n[:, None, :] - p_o_dot_n)
-        threat = ((t_des > 0) & (t_des < T) & (m_des < d)) | (
-            (t_act > 0) & (t_act < T) & (m_act < d)
+@njit(cache=True)
+def _ground_loop(gp, sens, ground_active, work, q_na, w_na_a, q, w, active):
+    for i in range(sens.p_n.shape[0]):
+        active[i] = ground_task_k(
+            gp, sens, i, ground_active, work, q_na[i], w_na_a[i], q[i], w[i]
         )
-        h = config.uav_cpa_release
-        safe = (t_des <= 0) | (t_des >= h * T) | (m_des >= h * d)
-        can_activate = np.where(is_uav, in_box & threat, can_activate)
-        opening = np.where(is_uav, safe, opening)
-    if config.uav_side == "right":
-        sector_sign = np.where(is_uav, -1.0, sector_sign)
-
-    # the latched obstacle among the candidates
-    match = (
-        valid
-        & (ids == latch.obstacle_id[:, None])
-        & (is_uav == latch.is_uav[:, None])
-        & (latch.obstacle_id[:, None] >= 0)
-    )
-    has = np.any(match, axis=1)
-    j_l = np.argmax(match, axis=1)
-    take = np.arange(n)
-    cur_dist = np.where(has, dist[take, j_l], np.inf)
-    complete = opening[take, j_l] | (
-        cur_dist > config.complete_range_factor * config.box_length
-    )
-    keep = has & ~complete
-
-    # new candidates: closest eligible one
-    bld_latched = keep & ~latch.is_uav
-    cpa = config.uav_activation == "cpa"
-    # with "cpa", a UAV on a predicted near miss is never ignored (its activation
-    # test already is the threat test); it still needs switch_ratio x the distance
-    eligible = can_activate & ~(
-        bld_latched[:, None]
-        & is_uav
-        & (centre_dist >= config.uav_ignore_factor * config.r_uav)
-        & (not cpa)
-    )
-    cand_dist = np.where(eligible, dist, np.inf)
-    j_c = np.argmin(cand_dist, axis=1)
-    best = cand_dist[take, j_c]
-    switch = np.isfinite(best) & (
-        ~keep | ((best < config.switch_ratio * cur_dist) & (j_c != j_l))
-    )
-    # the mirror of the rule above: with a UAV latched that is not close (centre
-    # distance >= uav_ignore_factor r_uav), a building in the box that is closing
-    # takes over at once. Buildings do not move out of the way; waiting for the
-    # switch_ratio rule lets one come within a few metres before it is avoided.
-    if config.building_preempts_uav:
-        cand_b = np.where(eligible & ~is_uav, dist, np.inf)
-        j_b = np.argmin(cand_b, axis=1)
-        preempt = (
-            keep
-            & latch.is_uav
-            & (centre_dist[take, j_l] >= config.uav_ignore_factor * config.r_uav)
-            & np.isfinite(cand_b[take, j_b])
-        )
-        if cpa:  # a threatening UAV yields only to a building that is closer
-            preempt &= cand_b[take, j_b] < cur_dist
-        j_c = np.where(preempt, j_b, j_c)
-        switch = switch | preempt
-    on = keep | switch
-    j = np.where(switch, j_c, j_l)
-    sign = np.where(switch, sector_sign[take, j_c], np.where(keep, latch.sign, 0.0))
-    new_latch = CollisionLatch(
-        np.where(on, ids[take, j], -1).astype(np.int64),
-        np.where(on, is_uav[take, j], False),
-        sign,
-    )
-
-    if not on.any():  # nobody avoids anything: the identity, exactly
-        return _inactive(n), new_latch
-    c_n_j = np.where(on[:, None], c_n[take, j], E2)  # placeholder where off
-    c_dot_j = np.where(on[:, None], c_dot_n[take, j], 0.0)
-    s = np.where(on, sign, 1.0)
-    c_a = _mv_t(fm.R, _cols(c_n_j))  # eq. 11 corrected: c^e = R_n^e c^n
-    z = 0.0 * s
-    q_ac = _q_from_two((z, s, z), c_a, E3)  # eqs. 8, 10 (minimal)
-    c_c = s * _norm(c_n_j)  # eq. 11: c^c = [0, s|c^e|, 0]
-    Rq = _q2m(q_ac)
-    R_n_c = _transpose(_m_array(Rq)) @ fm.R_n_a
-    # eq. 9: w_ec^c = S^+(c^c) [R_e^c S(w_ne^e) R_n^e c^n - R_n^c c_dot^n]
-    w_ac_c = _los_rate_axis(1, c_c, Rq, R_n_c, fm, c_a, _cols(c_dot_j), config.c_min)
-    return _layer(on, q_ac, w_ac_c), new_latch
-
-
-def _cpa(r: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Time and miss distance of the closest approach, (n, K) each.
-
-    ``r`` (n, K, 3) other minus own position [m], ``u`` (n, K, 3) own minus other
-    velocity [m/s]: the other is at ``r - u t``. With no relative motion, t = 0 and
-    the miss is the current distance.
-    """
-    uu = np.sum(u * u, axis=-1)
-    t = np.where(uu > 1e-9, np.sum(r * u, axis=-1) / np.maximum(uu, 1e-9), 0.0)
-    m = _norm(r - u * np.maximum(t, 0.0)[..., None])
-    return t, m
-
-
-def _box_y(x_w_n: FloatArray) -> FloatArray:
-    """The y axis of :func:`_box_axes` alone, (n, 3)."""
-    x_w_n = np.asarray(x_w_n, np.float64)
-    nx = np.maximum(_norm(x_w_n), 1e-12)
-    x0, x1 = x_w_n[:, 0] / nx, x_w_n[:, 1] / nx
-    y = np.zeros((len(nx), 3))
-    y[:, 0] = -x1  # E3 x x
-    y[:, 1] = x0
-    ny = np.sqrt(y[:, 0] * y[:, 0] + y[:, 1] * y[:, 1])
-    ok = (ny > 1e-9)[:, None]
-    return np.where(ok, y / np.maximum(ny, 1e-12)[:, None], E2)
-
-
-# --------------------------------------------------------------------------- ground
 
 
 def ground_task(
@@ -1025,11 +1429,8 @@ def ground_task(
     was_active: BoolArray,
     config: GuidanceConfig,
 ) -> LayerOutput:
-    """Ground avoidance, eqs. 12-15 (task 1), eq. 13 corrected (PHYSICS §6.6).
-
-    Activate when the predicted AGL ``AGL - max(0, v_D) t_lookahead <= h_safe`` and the
-    frame below descends (``x_a^n . e3 > descend_on``); complete when it no longer
-    descends (``x_a^n . e3 <= descend_off``). AGL is ``h_D`` with Remark 2, else |h^n|.
+    """Ground avoidance, eqs. 12-15 (task 1), eq. 13 corrected (PHYSICS §6.6)
+    (:func:`ground_task_k`).
 
     Args:
         frame: the frame a before this layer (c for the paper's order).
@@ -1040,46 +1441,34 @@ def ground_task(
     Returns:
         ``q_ah``, ``w_ah_h`` and ``active`` (which is also the new latch).
     """
-    p_n, v_n = inp.p_n, inp.v_n
-    n = p_n.shape[0]
-    if inp.p_g_n is None:
-        p_g_n = p_n * np.array([1.0, 1.0, 0.0])
-        p_g_dot_n = v_n * np.array([1.0, 1.0, 0.0])
-    else:
-        p_g_n = np.asarray(inp.p_g_n, np.float64)
-        p_g_dot_n = (
-            np.zeros((n, 3))
-            if inp.p_g_dot_n is None
-            else np.asarray(inp.p_g_dot_n, np.float64)
+    sens = make_sensors(inp, config)
+    n = sens.p_n.shape[0]
+    q, w, act = _layer_arrays(n)
+    q_na, w_na = _frame(frame, n)
+    on = _arr(was_active, (n,), np.bool_)
+    _ground_loop(config.params, sens, on, GuidanceWork.empty(n), q_na, w_na, q, w, act)
+    return LayerOutput(q, w, act)
+
+
+@njit(cache=True)
+def _wind_loop(
+    gp, sens, dt, wind_x, wind_x_dot, wind_init, work, q_na, w_na_a, q, w, active
+):
+    for i in range(sens.p_n.shape[0]):
+        active[i] = wind_task_k(
+            gp,
+            sens,
+            i,
+            dt,
+            wind_x,
+            wind_x_dot,
+            wind_init,
+            work,
+            q_na[i],
+            w_na_a[i],
+            q[i],
+            w[i],
         )
-    h_n = p_g_n - p_n  # Lemma 3: h^n = p_g^n - p^n
-    h_dot_n = p_g_dot_n - v_n
-    if config.remark2:  # Remark 2: zero x, y of h^n
-        h_n = h_n * np.array([0.0, 0.0, 1.0])
-        h_dot_n = h_dot_n * np.array([0.0, 0.0, 1.0])
-        agl = h_n[:, 2]
-    else:
-        agl = _norm(h_n)
-    fm = _frame_ctx(frame)
-    agl_pred = agl - np.maximum(v_n[:, 2], 0.0) * config.t_lookahead  # §6.6
-    descends = fm.R[6]  # x_a^n . e3
-    activate = (agl_pred <= config.h_safe) & (descends > config.descend_on)
-    active = np.where(was_active, descends > config.descend_off, activate)
-    if not active.any():  # not near the ground: the identity, exactly
-        return _inactive(n)
-
-    h_a = _mv_t(fm.R, _cols(h_n))  # eq. 15: h^c = R_e^c R_n^e h^n
-    q_ah = _q_from_two((0.0, 0.0, 1.0), h_a, E2)  # eqs. 12, 14 (minimal rotation)
-    h_h = _norm(h_n)  # eq. 15: h^h = [0, 0, |h^c|]
-    Rq = _q2m(q_ah)
-    R_n_h = _transpose(_m_array(Rq)) @ fm.R_n_a
-    # eq. 13 corrected (§6.6): S^+(h^h)[R_c^h S(w_ec^c) h^c + R_e^h S(w_ne^e) h^e
-    #                                   - R_n^h h_dot^n], via R_c^h S(w_nc^c) h^c
-    w_ah_h = _los_rate_axis(2, h_h, Rq, R_n_h, fm, h_a, _cols(h_dot_n), config.c_min)
-    return _layer(active, q_ah, w_ah_h)
-
-
-# --------------------------------------------------------------------------- wind
 
 
 def wind_task(
@@ -1088,14 +1477,8 @@ def wind_task(
     filt: FilterState,
     config: GuidanceConfig,
 ) -> tuple[LayerOutput, FilterState]:
-    """Wind compensation, eqs. 16-17 with the axis expressed in h (PHYSICS §6.7).
-
-    q_hd is the crab rotation from the ground velocity to the air velocity, with its
-    axis k re-expressed in h (``quat_from_two_vectors(R_n^h v^n, R_n^h v_r^n)``, which
-    is eqs. 16-17 with ``k^h = R_n^h k^n``). With ``wind_exact_triangle`` it is instead
-    the minimal rotation from e1 to R_n^h x_d, x_d from ``V_a x_d = V_g x_h - w``.
-    The result is passed through the §6.8 filter (``wind_filter_omega``), renormalised,
-    and ``w_hd^d = 2 vec(q_f* (x) q_f_dot)``.
+    """Wind compensation, eqs. 16-17 with the axis expressed in h (PHYSICS §6.7)
+    (:func:`wind_task_k`).
 
     Args:
         frame: the frame a before this layer (h for the paper's order).
@@ -1106,49 +1489,40 @@ def wind_task(
     Returns:
         (``q_ad``, ``w_ad_d``, ``active``) and the new filter state.
     """
-    n = inp.p_n.shape[0]
-    v_n = inp.v_n
-    wind_n = np.zeros((n, 3)) if inp.wind_n is None else np.asarray(inp.wind_n)
-    fm = _frame_ctx(frame)
-    if config.wind_exact_triangle:
-        x_a_n = fm.R_n_a[:, 0, :]
-        Va = np.maximum(np.asarray(inp.Va, np.float64), 1e-6)
-        xw = _dot(x_a_n, wind_n)
-        disc = np.maximum(xw * xw - _dot(wind_n, wind_n) + Va * Va, 0.0)
-        V_g = xw + np.sqrt(disc)  # wind triangle, §6.7
-        x_d_n = (V_g[:, None] * x_a_n - wind_n) / Va[:, None]
-        q_raw = _q_from_two(tuple(E1), _mv_t(fm.R, _cols(x_d_n)), E3)
-    else:
-        vr_n = v_n - wind_n if inp.vr_n is None else np.asarray(inp.vr_n)
-        # eqs. 16-17: angle and axis of v -> v_r, axis expressed in h (§6.7)
-        R = fm.R
-        q_raw = _q_from_two(_mv_t(R, _cols(v_n)), _mv_t(R, _cols(vr_n)), E3)
-    q_raw = _stack(q_raw)
-    q_raw = np.where(filt.init[:, None], q_raw, quat_make_continuous(q_raw, filt.x))
-    filt = filter_step(
-        filt,
-        q_raw,
-        inp.dt,
-        config.wind_filter_omega,
-        config.filter_zeta,
-        config.filter_method,
-    )  # §6.8
-    nq = _norm(filt.x)[:, None]
-    q_f = filt.x / nq
-    q_f_dot = (filt.x_dot - q_f * _dot(q_f, filt.x_dot)[:, None]) / nq
-    qc = _cols(q_f)
-    conj = (qc[0], -qc[1], -qc[2], -qc[3])
-    _, w0, w1, w2 = _qmul(conj, _cols(q_f_dot))
-    w_ad_d = (2.0 * w0, 2.0 * w1, 2.0 * w2)  # §6.7
-    if not config.wind_compensation:
-        return _inactive(n), filt
-    active = (
-        (qc[0] != 1.0) | (w_ad_d[0] != 0.0) | (w_ad_d[1] != 0.0) | (w_ad_d[2] != 0.0)
+    sens = make_sensors(inp, config)
+    n = sens.p_n.shape[0]
+    q, w, act = _layer_arrays(n)
+    q_na, w_na = _frame(frame, n)
+    x, xd = _arr(filt.x, (n, 4)), _arr(filt.x_dot, (n, 4))
+    init = _arr(filt.init, (n,), np.bool_)
+    _wind_loop(
+        config.params,
+        sens,
+        float(inp.dt),
+        x,
+        xd,
+        init,
+        GuidanceWork.empty(n),
+        q_na,
+        w_na,
+        q,
+        w,
+        act,
     )
-    return _layer(active, qc, w_ad_d), filt
+    return LayerOutput(q, w, act), FilterState(x, xd, init)
 
 
-# --------------------------------------------------------------------------- residual
+def _finite_rotvec(rotvec: ArrayLike) -> FloatArray:
+    rv = np.asarray(rotvec, dtype=np.float64)
+    if not np.all(np.isfinite(rv)):
+        raise ValueError("non-finite value in residual rotation vector")
+    return rv
+
+
+@njit(cache=True)
+def _clip_loop(max_angle, rv, out):
+    for i in range(rv.shape[0]):
+        _clip_rotvec_k(max_angle, rv[i], out[i])
 
 
 def clip_rotvec(rotvec: ArrayLike, max_angle: float) -> FloatArray:
@@ -1157,12 +1531,32 @@ def clip_rotvec(rotvec: ArrayLike, max_angle: float) -> FloatArray:
     Raises:
         ValueError: on non-finite input.
     """
-    rv = np.asarray(rotvec, dtype=np.float64)
-    if not np.all(np.isfinite(rv)):
-        raise ValueError("non-finite value in residual rotation vector")
-    ang = _norm(rv)
-    scale = np.where(ang > max_angle, max_angle / np.maximum(ang, 1e-300), 1.0)
-    return rv * scale[..., None]
+    rv = _finite_rotvec(rotvec)
+    flat = _arr(rv, rv.shape).reshape(-1, 3)
+    out = np.empty_like(flat)
+    _clip_loop(float(max_angle), flat, out)
+    return out.reshape(rv.shape)
+
+
+@njit(cache=True)
+def _residual_loop(
+    gp, dt, res_q_prev, res_x, res_x_dot, res_init, work, rotvec, q, w, active
+):
+    for i in range(rotvec.shape[0]):
+        active[i] = residual_task_k(
+            gp,
+            i,
+            0,
+            dt,
+            res_q_prev,
+            res_x,
+            res_x_dot,
+            res_init,
+            work,
+            rotvec[i],
+            q[i],
+            w[i],
+        )
 
 
 def residual_task(
@@ -1171,7 +1565,8 @@ def residual_task(
     dt: float,
     config: GuidanceConfig,
 ) -> tuple[LayerOutput, ResidualState]:
-    """A residual slot: an outside rotation inserted where it stands in the product.
+    """A residual slot: an outside rotation inserted where it stands in the product
+    (:func:`residual_task_k`).
 
     The rotation vector is expressed in the frame left by the layers below (its axis has
     the same coordinates in the frame after it), clipped to ``residual_max_angle``
@@ -1189,23 +1584,45 @@ def residual_task(
 
     Returns:
         (``q_ar``, ``w_ar_r``, ``active``) and the new slot state.
+
+    Raises:
+        ValueError: on a non-finite rotation vector.
     """
-    rv = clip_rotvec(rotvec, config.residual_max_angle)
-    q = quat_from_rotvec(rv)
-    if config.residual_rate == "difference":
-        w_raw = quat_to_rotvec(quat_multiply(quat_conjugate(state.q_prev), q)) / dt
-        w_raw = np.where(state.filt.init[:, None], 0.0, w_raw)  # no jump on (re)start
-        filt = filter_step(
-            state.filt,
-            w_raw,
-            dt,
-            config.residual_filter_omega,
-            config.filter_zeta,
-            config.filter_method,
-        )
-        w = filt.x
-        state = ResidualState(q, filt)
-    else:
-        w = np.zeros_like(rv)
-    active = np.any(rv != 0.0, axis=1) | np.any(w != 0.0, axis=1)
-    return _identity_where(active, q, w), state
+    rv = _finite_rotvec(rotvec)
+    n = rv.shape[0]
+    q, w, act = _layer_arrays(n)
+    qp = _arr(state.q_prev, (n, 4)).reshape(n, 1, 4)
+    x = _arr(state.filt.x, (n, 3)).reshape(n, 1, 3)
+    xd = _arr(state.filt.x_dot, (n, 3)).reshape(n, 1, 3)
+    init = _arr(state.filt.init, (n,), np.bool_).reshape(n, 1)
+    _residual_loop(
+        config.params,
+        float(dt),
+        qp,
+        x,
+        xd,
+        init,
+        GuidanceWork.empty(n),
+        _arr(rv, (n, 3)),
+        q,
+        w,
+        act,
+    )
+    if not config.residual_rate == "difference":
+        return LayerOutput(q, w, act), state
+    return LayerOutput(q, w, act), ResidualState(
+        qp[:, 0], FilterState(x[:, 0], xd[:, 0], init[:, 0])
+    )
+
+
+# -------------------------------------------------- envs/core.py compat (temporary)
+
+
+def _cols(a: FloatArray) -> tuple[FloatArray, ...]:
+    """The columns of an (n, k) array (kept for envs/core.py until its rewrite)."""
+    return tuple(a[:, i] for i in range(a.shape[1]))
+
+
+def _stack(cols: tuple) -> FloatArray:
+    """(n, k) array of k column arrays (kept for envs/core.py until its rewrite)."""
+    return np.stack(np.broadcast_arrays(*cols), -1)
