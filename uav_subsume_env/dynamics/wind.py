@@ -38,7 +38,8 @@ allocates nothing (compiled without Numba's runtime): :func:`dryden_parameters_k
 (L, sigma from h), :func:`ou_normalized_k` / :func:`double_pole_normalized_k` (exact
 transitions), :func:`output_matrix_k` (H), :func:`gust_frame_k` (R_g_n from the mean
 wind), :func:`dryden_update_k` (the recompute-when-moved rule), :func:`dryden_reset_k`,
-:func:`set_mean_wind_k` and ONE step kernel :func:`dryden_step_k` (with
+:func:`set_mean_wind_k` and ONE step kernel :func:`dryden_step_k` =
+:func:`dryden_update_k` + :func:`dryden_advance_k` + :func:`dryden_wind_out_k` (and
 :func:`dryden_step_next_k`, the same step reading the aircraft's next pre-drawn noise
 row). They take a :class:`DrydenKernelParams` made from the frozen
 :class:`DrydenConfig` and a :class:`DrydenState` of arrays with the aircraft first. The
@@ -93,6 +94,8 @@ __all__ = [
     "set_mean_wind_k",
     "dryden_reset_k",
     "dryden_update_k",
+    "dryden_advance_k",
+    "dryden_wind_out_k",
     "dryden_step_k",
     "dryden_step_next_k",
     "Wind",
@@ -663,10 +666,11 @@ def _recompute_k(dp, st, i, dt, h, Va, stale_h):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _advance_k(st, i, n):
-    """z[i] <- Phi z[i] + G n (normalised exact step), then gust_n[i] = H z[i].
+def dryden_advance_k(st, i, n):
+    """Filter step of aircraft i with the coefficients in use (turbulence on only).
 
-    n: (5,) standard normals [u, v1, w1, v2, w2].
+    z[i] <- Phi z[i] + G n (normalised exact step), then gust_n[i] = H[i] z[i]; n is
+    the (5,) standard normals [u, v1, w1, v2, w2]. Writes st.z[i], st.gust_n[i].
     """
     z = st.z[i]
     z_u, z_v1, z_w1, z_v2, z_w2 = z[0], z[1], z[2], z[3], z[4]
@@ -699,8 +703,8 @@ def dryden_step_k(dp, st, i, dt, h, Va, noise5, wind_out):
     """
     if dp.turbulence:
         dryden_update_k(dp, st, i, dt, h, Va)
-        _advance_k(st, i, noise5)
-    _wind_out_k(dp, st, i, wind_out)
+        dryden_advance_k(st, i, noise5)
+    dryden_wind_out_k(dp, st, i, wind_out)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -713,14 +717,14 @@ def dryden_step_next_k(dp, st, noise, pos, i, dt, h, Va, wind_out):
     """
     if dp.turbulence:
         dryden_update_k(dp, st, i, dt, h, Va)
-        _advance_k(st, i, noise[i, pos[i]])
+        dryden_advance_k(st, i, noise[i, pos[i]])
         pos[i] += 1
-    _wind_out_k(dp, st, i, wind_out)
+    dryden_wind_out_k(dp, st, i, wind_out)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _wind_out_k(dp, st, i, wind_out):
-    """wind_out (3,) = mean_n[i] + gust_n[i] (turbulence off: mean_n[i])."""
+def dryden_wind_out_k(dp, st, i, wind_out):
+    """Writes wind_out (3,) = mean_n[i] + gust_n[i], NED, m/s (off: mean_n[i])."""
     for c in range(3):
         wind_out[c] = (
             st.mean_n[i, c] + st.gust_n[i, c] if dp.turbulence else st.mean_n[i, c]
@@ -770,8 +774,15 @@ def _reset_loop(dp, st, idx, h, Va):
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _step_loop(dp, st, noise, pos, dt, h, Va, wind_out):
+    """dryden_step_next_k for every aircraft, written with its three parts: they are
+    small enough for LLVM to inline into the loop, dryden_step_next_k is not, and a
+    call passing the whole DrydenState costs more than the step itself."""
     for i in range(h.shape[0]):
-        dryden_step_next_k(dp, st, noise, pos, i, dt, h[i], Va[i], wind_out[i])
+        if dp.turbulence:
+            dryden_update_k(dp, st, i, dt, h[i], Va[i])
+            dryden_advance_k(st, i, noise[i, pos[i]])
+            pos[i] += 1
+        dryden_wind_out_k(dp, st, i, wind_out[i])
 
 
 # ---------------------------------------------------------------- public functions
@@ -892,6 +903,17 @@ class Wind:
         dryden_step_next_k(dp, st, noise, pos, i, dt, h_i, Va_i, wind_i)
         # == dryden_step_k(dp, st, i, dt, h_i, Va_i, noise[i, pos[i]], wind_i)
         #    followed by pos[i] += 1; so substep j reads row noise[i, pos0[i] + j]
+
+    dryden_step_next_k is too large for LLVM to inline, and a call passing the whole
+    DrydenState costs more than the step (measured: 29 ns per aircraft-step with the
+    three parts below inlined into the loop, about 80 ns through the call). A hot loop
+    can therefore write it out, as ``_step_loop`` does::
+
+        if dp.turbulence:
+            dryden_update_k(dp, st, i, dt, h_i, Va_i)
+            dryden_advance_k(st, i, noise[i, pos[i]])
+            pos[i] += 1
+        dryden_wind_out_k(dp, st, i, wind_i)
 
     Rules: at most K steps of any aircraft per ``reserve(K)``; one aircraft's row of
     ``st``, ``noise`` and ``pos`` is touched by one thread at a time (aircraft are
