@@ -1,4 +1,4 @@
-"""Record the golden set of the world queries (``world/urban.py``) from the numpy engine.
+"""Record the golden set of the world queries (``world/urban.py``), numpy engine.
 
 Run it against the original numpy engine (a checkout of the commit before the compiled
 core, e.g. the worktree ``/work/numpy_ref``)::
@@ -232,7 +232,8 @@ def record(m, rng) -> dict:
     out["bp_index"] = bidx
     for tag, vv in (("bp", v), ("bpnov", None)):
         pp, pd, dd = m.building_points(p, bidx, vv)
-        out[f"{tag}_p_o_n"], out[f"{tag}_p_o_dot_n"], out[f"{tag}_distance"] = pp, pd, dd
+        out[f"{tag}_p_o_n"], out[f"{tag}_p_o_dot_n"] = pp, pd
+        out[f"{tag}_distance"] = dd
     out["inside_building"] = m.inside_building(p)
     d3, i3 = m.building_distance_3d(p)
     out["bd3_distance"], out["bd3_index"] = d3, i3
@@ -256,7 +257,13 @@ def record(m, rng) -> dict:
     out["uav_r"] = np.array([gc.r_uav, gc.uav_proximity, cfg.r_uav_collision])
     for tag, yw in (("du", None), ("duy", ywe)):
         d = m.detect_uavs(
-            pe, ve, xwe, alive, box, r_uav=gc.r_uav, proximity=gc.uav_proximity,
+            pe,
+            ve,
+            xwe,
+            alive,
+            box,
+            r_uav=gc.r_uav,
+            proximity=gc.uav_proximity,
             y_w_n=yw,
         )
         for f in d._fields:

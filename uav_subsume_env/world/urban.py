@@ -1,4 +1,4 @@
-"""Urban map: ground and buildings, with batched geometric queries for many aircraft.
+"""Urban map: ground and buildings, with compiled geometric queries for many aircraft.
 
 Frames and units (PHYSICS.md §1.1): positions ``p_n`` are NED metres, ``(..., 3)``; the
 datum ground is the plane D = 0 and altitude is ``h = -p_D``. Horizontal coordinates are
@@ -6,28 +6,42 @@ datum ground is the plane D = 0 and altitude is ``h = -p_D``. Horizontal coordin
 Remark 2): a simple footprint polygon (convex or not) or a circle, extruded from the
 ground up to its roof altitude ``top``.
 
-Every query takes all aircraft at once. Building geometry is packed into flat arrays
-(polygon edges ``(m, 2, 2)`` with an owner index, circles, per-building roof altitudes),
-so that a query is a handful of numpy operations on ``(n, m)`` arrays, with no Python
-loop over aircraft or buildings. Leading axes other than the last are flattened and
-restored, so ``p_n`` may be ``(3,)``, ``(n, 3)`` or ``(E, U, 3)``; pairwise UAV queries
-act on the last aircraft axis: ``(..., U, 3) -> (..., U, U)`` in [self, other] order.
-
 Closest points follow Remark 2: the closest point on a wall is taken at the aircraft's
 own altitude (``p_o_D = p_D``), and it *slides* along a face (PHYSICS.md §6.3): on an
 edge ``p_o_dot`` is the tangential part of the horizontal velocity, at a vertex it is
 zero, on a circle of radius R at centre distance d it is ``(R/d)(I - r r^T) v_h``. Its
 down component is ``v_D``, so ``c_dot = p_o_dot - v`` has a zero down component, as
 Remark 2 asks.
+
+Implementation. The map is packed once into ``MapArrays`` (``UrbanMap.arrays``): flat
+building arrays (polygon edges with their owner, convex hulls for the separating-axis
+test, circles, roof altitudes, bounding boxes), the ground height field and a uniform
+2-D grid of building indices. Every query is a per-aircraft kernel compiled with Numba
+(``*_k`` below; they allocate nothing and write their outputs into arrays passed in, so
+the compiled driver of ``envs/core.py`` calls them inside its own loops), with the swept
+collisions and the UAV queries per env (``(U, 3)`` arrays of one env). The public
+``UrbanMap`` methods are thin wrappers: they validate and broadcast, flatten the leading
+axes (``p_n`` may be ``(3,)``, ``(n, 3)`` or ``(E, U, 3)``), run one compiled loop over
+the kernels and restore the shapes; pairwise UAV queries act on the last aircraft axis:
+``(..., U, 3) -> (..., U, U)`` in [self, other] order.
+
+Queries local to a region (inside a footprint, the detection box, a swept segment)
+visit only the buildings of the grid cells that region overlaps; nearest-wall queries
+loop over all buildings with a bounding-box early-out. Ties are broken as the numpy
+engine did (lowest building index; polygons before circles for the closest wall;
+ground, then buildings, then UAVs for the first collision), so results do not depend on
+the grid.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
@@ -40,12 +54,34 @@ __all__ = [
     "Cylinder",
     "HeightField",
     "DetectionBox",
+    "DetectionBoxParams",
+    "MapArrays",
     "ClosestBuilding",
     "GroundInfo",
     "BuildingDetection",
     "UavDetection",
     "Collision",
     "UrbanMap",
+    # per-aircraft kernels (compiled)
+    "hf_height_k",
+    "hf_gradient_k",
+    "ground_height_k",
+    "ground_gradient_k",
+    "ground_normal_k",
+    "height_above_ground_k",
+    "ground_k",
+    "inside_building_k",
+    "closest_building_k",
+    "building_point_k",
+    "building_distance_3d_k",
+    "wall_clearance_k",
+    "detect_k",
+    "detect_uavs_k",
+    "min_uav_distance_k",
+    "swept_ground_k",
+    "swept_buildings_k",
+    "swept_uav_k",
+    "collisions_k",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -58,6 +94,7 @@ COLLISION_BUILDING = 2
 COLLISION_UAV = 3
 
 _EPS = 1e-12
+_GRID_PAD = 1e-3  # m: building boxes and query regions are padded by this in the grid
 
 
 def _frozen(a: ArrayLike, dtype: type = np.float64) -> NDArray:
@@ -214,45 +251,22 @@ class HeightField:
         object.__setattr__(self, "spacing", _frozen(sp))
         object.__setattr__(self, "elevation", _frozen(z))
 
-    def _cell(self, ne: FloatArray):
-        u = (ne - self.origin_ne) / self.spacing  # (..., 2) in cells
-        hi = np.array(self.elevation.shape) - 1
-        u = np.clip(u, 0.0, hi)
-        i0 = np.minimum(np.floor(u).astype(np.int64), hi - 1)
-        f = u - i0
-        return i0, f
-
     def height(self, ne: ArrayLike) -> FloatArray:
         """Elevation (m, up) at ``ne`` (..., 2) -> (...)."""
-        ne = np.asarray(ne, dtype=np.float64)
-        (i0, f) = self._cell(ne)
-        z = self.elevation
-        i, j = i0[..., 0], i0[..., 1]
-        fa, fb = f[..., 0], f[..., 1]
-        return (
-            (1 - fa) * (1 - fb) * z[i, j]
-            + fa * (1 - fb) * z[i + 1, j]
-            + (1 - fa) * fb * z[i, j + 1]
-            + fa * fb * z[i + 1, j + 1]
-        )
+        q, lead = _as_ne(ne)
+        out = np.empty(len(q))
+        _hf_height_loop(self.origin_ne, self.spacing, self.elevation, q, out)
+        return out.reshape(lead)
 
     def gradient(self, ne: ArrayLike) -> FloatArray:
         """Elevation gradient (dz/dN, dz/dE) at ``ne`` (..., 2) -> (..., 2).
 
         Zero along an axis outside the grid on that axis (the value is held there).
         """
-        ne = np.asarray(ne, dtype=np.float64)
-        (i0, f) = self._cell(ne)
-        z = self.elevation
-        i, j = i0[..., 0], i0[..., 1]
-        fa, fb = f[..., 0], f[..., 1]
-        gN = (1 - fb) * (z[i + 1, j] - z[i, j]) + fb * (z[i + 1, j + 1] - z[i, j + 1])
-        gE = (1 - fa) * (z[i, j + 1] - z[i, j]) + fa * (z[i + 1, j + 1] - z[i + 1, j])
-        u = (ne - self.origin_ne) / self.spacing
-        hi = np.array(z.shape) - 1
-        inside = (u >= 0) & (u <= hi)
-        g = np.stack([gN / self.spacing[0], gE / self.spacing[1]], axis=-1)
-        return np.where(inside, g, 0.0)
+        q, lead = _as_ne(ne)
+        out = np.empty((len(q), 2))
+        _hf_gradient_loop(self.origin_ne, self.spacing, self.elevation, q, out)
+        return out.reshape(*lead, 2)
 
 
 @dataclass(frozen=True, slots=True)
@@ -284,6 +298,27 @@ class DetectionBox:
             )
         if self.inflate < 0:
             raise ValueError("DetectionBox: inflate must be >= 0")
+
+    @property
+    def params(self) -> DetectionBoxParams:
+        """The box as a ``DetectionBoxParams`` of floats, for the compiled kernels."""
+        return DetectionBoxParams(
+            float(self.length),
+            float(self.half_width),
+            float(self.half_height),
+            float(self.inflate),
+            float(self.roof_margin),
+        )
+
+
+class DetectionBoxParams(NamedTuple):
+    """``DetectionBox`` fields as floats (the argument ``box`` of the kernels)."""
+
+    length: float
+    half_width: float
+    half_height: float
+    inflate: float
+    roof_margin: float
 
 
 # --------------------------------------------------------------------------------------
@@ -442,10 +477,1148 @@ def _convex_hull(v: FloatArray) -> FloatArray:
 
 
 def _as_points(p_n: ArrayLike, name: str = "p_n") -> tuple[FloatArray, tuple]:
+    """``p_n`` as a C-contiguous writable (n, 3) float64 array, and its lead shape."""
     p = np.asarray(p_n, dtype=np.float64)
     if p.shape[-1:] != (3,):
         raise ValueError(f"{name} has shape {p.shape}, expected (..., 3)")
-    return p.reshape(-1, 3), p.shape[:-1]
+    return _c(p.reshape(-1, 3)), p.shape[:-1]
+
+
+def _as_ne(ne: ArrayLike) -> tuple[FloatArray, tuple]:
+    q = np.asarray(ne, dtype=np.float64)
+    if q.shape[-1:] != (2,):
+        raise ValueError(f"ne has shape {q.shape}, expected (..., 2)")
+    return _c(q.reshape(-1, 2)), q.shape[:-1]
+
+
+def _c(a: NDArray) -> NDArray:
+    """C-contiguous and writable (one compiled specialisation per dtype and rank)."""
+    a = np.ascontiguousarray(a)
+    return a if a.flags.writeable else a.copy()
+
+
+def _like(a: ArrayLike | None, lead: tuple, dtype: type = np.float64) -> NDArray:
+    """``a`` broadcast to ``(*lead, 3)`` as an (n, 3) array; zeros for ``None``."""
+    if a is None:
+        return np.zeros((math.prod(lead), 3), dtype=dtype)
+    b = np.broadcast_to(np.asarray(a, dtype=dtype), (*lead, 3))
+    return _c(b.reshape(-1, 3))
+
+
+# --------------------------------------------------------------------------------------
+# Packed map arrays
+# --------------------------------------------------------------------------------------
+
+
+class MapArrays(NamedTuple):
+    """The map packed into flat read-only arrays: the argument ``m`` of every kernel.
+
+    B buildings (index b as in ``UrbanMap.buildings``), m polygon edges, mh hull edges.
+    Polygon b owns edges ``edge_start[b]:edge_start[b + 1]`` and hull edges
+    ``hull_start[b]:hull_start[b + 1]`` (both empty for a circle). The grid has
+    ``grid_nN x grid_nE`` square cells of side ``grid_cell`` from ``grid_origin``; cell
+    ``c = i * grid_nE + j`` (i along N) lists the buildings whose padded bounding box
+    overlaps it, ``cell_items[cell_start[c]:cell_start[c + 1]]`` (ascending), and
+    building b covers cells ``b_cells[b] = [i0, j0, i1, j1]`` (inclusive).
+    """
+
+    n_buildings: int
+    tops: FloatArray  # (B,) roof altitude above the datum, m (up)
+    is_circle: BoolArray  # (B,) circle (Cylinder) footprint, else polygon
+    bbox: FloatArray  # (B, 4) footprint box [N_min, E_min, N_max, E_max], m
+    circle: FloatArray  # (B, 3) [c_N, c_E, R] of a circle (zeros for polygons)
+    edge_start: IntArray  # (B + 1,)
+    ea: FloatArray  # (m, 2) edge start a (N, E)
+    ed: FloatArray  # (m, 2) edge vector d: the edge is a -> a + d
+    einv: FloatArray  # (m,) 1 / max(|d|^2, 1e-12)
+    eu: FloatArray  # (m, 2) unit direction d / |d|
+    eslope: FloatArray  # (m,) dE/dN for the crossing-number test (0 where dN = 0)
+    eowner: IntArray  # (m,) building index
+    hull_start: IntArray  # (B + 1,)
+    hv: FloatArray  # (mh, 2) convex-hull vertices (counter-clockwise in N-E)
+    hn: FloatArray  # (mh, 2) outward unit normal of hull edge hv[k] -> hv[k + 1]
+    hlo: FloatArray  # (mh,) min of the hull projected on hn
+    hhi: FloatArray  # (mh,) max of the hull projected on hn
+    has_ground: bool  # a height field (else flat ground at D = 0)
+    g_origin: FloatArray  # (2,) height-field node [0, 0] (N, E), m
+    g_spacing: FloatArray  # (2,) node spacing, m
+    g_elevation: FloatArray  # (nN, nE) elevation (up), m (2 x 2 zeros when flat)
+    grid_origin: FloatArray  # (2,) (N, E) of the grid's south-west corner, m
+    grid_cell: float  # cell side, m
+    grid_nN: int
+    grid_nE: int
+    cell_start: IntArray  # (grid_nN * grid_nE + 1,)
+    cell_items: IntArray  # (sum of cell counts,) building indices
+    b_cells: IntArray  # (B, 4) [i0, j0, i1, j1]
+
+
+def _grid_geometry(bbox: FloatArray) -> tuple[FloatArray, float, int, int]:
+    """Origin, cell side and shape of a uniform grid over the padded building boxes.
+
+    The cell side starts at the median building extent (at least 10 m), and grows until
+    the grid has at most ``16 B + 64`` cells.
+    """
+    if len(bbox) == 0:
+        return np.zeros(2), 1.0, 1, 1
+    lo = bbox[:, :2].min(axis=0) - 2 * _GRID_PAD
+    hi = bbox[:, 2:].max(axis=0) + 2 * _GRID_PAD
+    ext = np.maximum(bbox[:, 2] - bbox[:, 0], bbox[:, 3] - bbox[:, 1])
+    cell = max(float(np.median(ext)), 10.0)
+    while True:
+        shape = np.floor((hi - lo) / cell).astype(np.int64) + 1
+        if shape[0] * shape[1] <= 16 * len(bbox) + 64:
+            return lo, cell, int(shape[0]), int(shape[1])
+        cell *= 1.5
+
+
+def _pack(buildings: Sequence[Building], ground: HeightField | None) -> MapArrays:
+    B = len(buildings)
+    tops = np.empty(B)
+    is_circle = np.zeros(B, dtype=bool)
+    bbox = np.empty((B, 4))
+    circle = np.zeros((B, 3))
+    edge_start = np.zeros(B + 1, dtype=np.int64)
+    hull_start = np.zeros(B + 1, dtype=np.int64)
+    ea, ed, eowner, hv, hn, hlo, hhi = [], [], [], [], [], [], []
+    for i, b in enumerate(buildings):
+        if isinstance(b, Cylinder):
+            cen = np.asarray(b.center_ne)
+            is_circle[i] = True
+            circle[i] = [cen[0], cen[1], b.radius]
+            bbox[i] = [*(cen - b.radius), *(cen + b.radius)]
+            edge_start[i + 1] = edge_start[i]
+            hull_start[i + 1] = hull_start[i]
+        elif isinstance(b, Box | Polygon):
+            v = b.to_polygon().vertices_ne
+            cen = v.mean(axis=0)
+            bbox[i] = [*v.min(axis=0), *v.max(axis=0)]
+            ea.append(v)
+            ed.append(np.roll(v, -1, axis=0) - v)
+            eowner.append(np.full(len(v), i))
+            edge_start[i + 1] = edge_start[i] + len(v)
+            h = _convex_hull(v)
+            hd = np.roll(h, -1, axis=0) - h
+            nrm = np.stack([hd[:, 1], -hd[:, 0]], axis=1)  # outward for CCW in N-E
+            nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+            proj = nrm @ h.T  # (kh, kh)
+            hv.append(h)
+            hn.append(nrm)
+            hlo.append(proj.min(axis=1))
+            hhi.append(proj.max(axis=1))
+            hull_start[i + 1] = hull_start[i] + len(h)
+        else:
+            raise TypeError(f"building {i}: unsupported type {type(b).__name__}")
+        base = 0.0 if ground is None else float(ground.height(cen))
+        tops[i] = base + b.height
+
+    def cat(xs, shape):
+        return _frozen(np.concatenate(xs) if xs else np.zeros(shape))
+
+    ea_, ed_ = cat(ea, (0, 2)), cat(ed, (0, 2))
+    len2 = np.sum(ed_**2, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope = np.where(
+            ed_[:, 0] != 0,
+            ed_[:, 1] / np.where(ed_[:, 0] != 0, ed_[:, 0], 1.0),
+            0.0,
+        )
+    # uniform grid of building indices
+    g_lo, cell, nN, nE = _grid_geometry(bbox)
+    b_cells = np.empty((B, 4), dtype=np.int64)
+    if B:
+        c0 = np.floor((bbox[:, :2] - _GRID_PAD - g_lo) / cell).astype(np.int64)
+        c1 = np.floor((bbox[:, 2:] + _GRID_PAD - g_lo) / cell).astype(np.int64)
+        b_cells[:, :2] = np.clip(c0, 0, [nN - 1, nE - 1])
+        b_cells[:, 2:] = np.clip(c1, 0, [nN - 1, nE - 1])
+    members: list[list[int]] = [[] for _ in range(nN * nE)]
+    for b in range(B):
+        i0, j0, i1, j1 = b_cells[b]
+        for ci in range(i0, i1 + 1):
+            for cj in range(j0, j1 + 1):
+                members[ci * nE + cj].append(b)
+    counts = np.array([len(c) for c in members], dtype=np.int64)
+    cell_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    items = [b for c in members for b in c]
+    if ground is None:
+        g_origin, g_spacing, g_elev = np.zeros(2), np.ones(2), np.zeros((2, 2))
+    else:
+        g_origin, g_spacing, g_elev = ground.origin_ne, ground.spacing, ground.elevation
+    return MapArrays(
+        n_buildings=B,
+        tops=_frozen(tops),
+        is_circle=_frozen(is_circle, np.bool_),
+        bbox=_frozen(bbox),
+        circle=_frozen(circle),
+        edge_start=_frozen(edge_start, np.int64),
+        ea=ea_,
+        ed=ed_,
+        einv=_frozen(1.0 / np.maximum(len2, _EPS)),
+        eu=_frozen(ed_ / np.sqrt(np.maximum(len2, _EPS))[:, None]),
+        eslope=_frozen(slope),
+        eowner=_frozen(np.concatenate(eowner) if eowner else np.zeros(0), np.int64),
+        hull_start=_frozen(hull_start, np.int64),
+        hv=cat(hv, (0, 2)),
+        hn=cat(hn, (0, 2)),
+        hlo=cat(hlo, (0,)),
+        hhi=cat(hhi, (0,)),
+        has_ground=ground is not None,
+        g_origin=_frozen(g_origin),
+        g_spacing=_frozen(g_spacing),
+        g_elevation=_frozen(g_elev),
+        grid_origin=_frozen(g_lo),
+        grid_cell=float(cell),
+        grid_nN=nN,
+        grid_nE=nE,
+        cell_start=_frozen(cell_start, np.int64),
+        cell_items=_frozen(items, np.int64),
+        b_cells=_frozen(b_cells, np.int64),
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Compiled kernels: ground
+# --------------------------------------------------------------------------------------
+# Per aircraft: p_n, v_n are (3,) views (NED m, m/s); outputs are written into the
+# arrays passed last; scalars are returned. Nothing is allocated.
+#
+# Every kernel is ``inline="always"`` (inlined into its caller at Numba IR level). A
+# non-inlined call passes the two dozen arrays of ``MapArrays`` (7 words each), and
+# Numba's reference-count pruning leaves the incref/decref pairs around it: about
+# 300 ns per call, more than the query itself. The compiled loops below are
+# ``_nrt=False`` (no reference counting at all; they allocate nothing), which the
+# pruning also needs once the kernels write into views: with it, ``detect`` on the
+# paper map went from 0.70 to 0.13 us per aircraft, ``collisions`` from 0.57 to 0.13.
+
+
+@njit(cache=True, inline="always")
+def _hf_cell(origin, spacing, z, N, E):
+    """Bilinear cell of (N, E): node (i, j), fractions (fa, fb), unclipped (uN, uE)."""
+    nN, nE = z.shape
+    uN = (N - origin[0]) / spacing[0]  # position in cells
+    uE = (E - origin[1]) / spacing[1]
+    cN = min(max(uN, 0.0), nN - 1.0)  # clamped: the edge value is held outside
+    cE = min(max(uE, 0.0), nE - 1.0)
+    i = min(int(math.floor(cN)), nN - 2)
+    j = min(int(math.floor(cE)), nE - 2)
+    return i, j, cN - i, cE - j, uN, uE
+
+
+@njit(cache=True, inline="always")
+def hf_height_k(origin, spacing, z, N, E):
+    """Height-field elevation (m, up) at (N, E), bilinear between the nodes."""
+    i, j, fa, fb, _, _ = _hf_cell(origin, spacing, z, N, E)
+    return (
+        (1 - fa) * (1 - fb) * z[i, j]
+        + fa * (1 - fb) * z[i + 1, j]
+        + (1 - fa) * fb * z[i, j + 1]
+        + fa * fb * z[i + 1, j + 1]
+    )
+
+
+@njit(cache=True, inline="always")
+def hf_gradient_k(origin, spacing, z, N, E):
+    """Elevation gradient (dz/dN, dz/dE) at (N, E); zero along an axis outside it."""
+    i, j, fa, fb, uN, uE = _hf_cell(origin, spacing, z, N, E)
+    nN, nE = z.shape
+    gN = (1 - fb) * (z[i + 1, j] - z[i, j]) + fb * (z[i + 1, j + 1] - z[i, j + 1])
+    gE = (1 - fa) * (z[i, j + 1] - z[i, j]) + fa * (z[i + 1, j + 1] - z[i + 1, j])
+    gN = gN / spacing[0] if (uN >= 0 and uN <= nN - 1) else 0.0
+    gE = gE / spacing[1] if (uE >= 0 and uE <= nE - 1) else 0.0
+    return gN, gE
+
+
+@njit(cache=True, inline="always")
+def ground_height_k(m, N, E):
+    """Ground elevation (m, up) at (N, E): 0 on flat ground."""
+    if not m.has_ground:
+        return 0.0
+    return hf_height_k(m.g_origin, m.g_spacing, m.g_elevation, N, E)
+
+
+@njit(cache=True, inline="always")
+def ground_gradient_k(m, N, E):
+    """Ground gradient (dz/dN, dz/dE) at (N, E)."""
+    if not m.has_ground:
+        return 0.0, 0.0
+    return hf_gradient_k(m.g_origin, m.g_spacing, m.g_elevation, N, E)
+
+
+@njit(cache=True, inline="always")
+def ground_normal_k(m, N, E, normal_n):
+    """Upward unit ground normal in NED at (N, E) into ``normal_n`` (3,)."""
+    if not m.has_ground:
+        normal_n[0] = 0.0
+        normal_n[1] = 0.0
+        normal_n[2] = -1.0
+        return
+    gN, gE = ground_gradient_k(m, N, E)
+    nrm = math.sqrt(gN * gN + gE * gE + 1.0)  # |[gN, gE, 1]|
+    normal_n[0] = -gN / nrm
+    normal_n[1] = -gE / nrm
+    normal_n[2] = -1.0 / nrm
+
+
+@njit(cache=True, inline="always")
+def height_above_ground_k(m, p_n):
+    """AGL (m) above the ground directly below ``p_n``: h - z(N, E)."""
+    if not m.has_ground:
+        return -p_n[2]
+    return -p_n[2] - ground_height_k(m, p_n[0], p_n[1])
+
+
+@njit(cache=True, inline="always")
+def ground_k(m, p_n, v_n, closest, p_g_n, p_g_dot_n, normal_n):
+    """Ground point, its velocity and the normal (PHYSICS.md §6.6); returns the AGL.
+
+    ``p_g_n`` is the point directly below (``closest``: for a height field, the
+    closest ground point after 3 tangent-plane iterations, with the normal there);
+    ``p_g_dot_n = [v_N, v_E, -grad z . v_h]`` is the velocity of the point below, so
+    that ``h_dot = p_g_dot - v = [0, 0, -v_D]`` on flat ground.
+    """
+    N, E = p_n[0], p_n[1]
+    z = ground_height_k(m, N, E)
+    p_g_n[0] = N
+    p_g_n[1] = E
+    p_g_n[2] = -z
+    ground_normal_k(m, N, E, normal_n)
+    p_g_dot_n[0] = v_n[0]
+    p_g_dot_n[1] = v_n[1]
+    if not m.has_ground:
+        p_g_dot_n[2] = 0.0
+    else:
+        gN, gE = ground_gradient_k(m, N, E)
+        p_g_dot_n[2] = -(gN * v_n[0] + gE * v_n[1])  # -z_dot
+        if closest:
+            qN, qE, qD = N, E, -z
+            for _ in range(3):
+                ground_normal_k(m, qN, qE, normal_n)  # normal at q
+                s = (
+                    (p_n[0] - qN) * normal_n[0]
+                    + (p_n[1] - qE) * normal_n[1]
+                    + (p_n[2] - qD) * normal_n[2]
+                )
+                # foot of p on the tangent plane at q, then back onto the ground
+                qN = p_n[0] - s * normal_n[0]
+                qE = p_n[1] - s * normal_n[1]
+                qD = -ground_height_k(m, qN, qE)
+            p_g_n[0] = qN
+            p_g_n[1] = qE
+            p_g_n[2] = qD
+            ground_normal_k(m, qN, qE, normal_n)
+    return -p_n[2] - z
+
+
+# --------------------------------------------------------------------------------------
+# Compiled kernels: footprints, the grid, closest walls
+# --------------------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _cell_range(m, N_lo, E_lo, N_hi, E_hi):
+    """Grid cells [i0, i1] x [j0, j1] overlapped by a (padded) box; ok False if none."""
+    g = m.grid_cell
+    fN0 = (N_lo - _GRID_PAD - m.grid_origin[0]) / g
+    fN1 = (N_hi + _GRID_PAD - m.grid_origin[0]) / g
+    fE0 = (E_lo - _GRID_PAD - m.grid_origin[1]) / g
+    fE1 = (E_hi + _GRID_PAD - m.grid_origin[1]) / g
+    if not (fN1 >= 0.0 and fN0 < m.grid_nN and fE1 >= 0.0 and fE0 < m.grid_nE):
+        return 0, -1, 0, -1, False
+    i0 = int(max(fN0, 0.0))
+    i1 = int(min(fN1, m.grid_nN - 1.0))
+    j0 = int(max(fE0, 0.0))
+    j1 = int(min(fE1, m.grid_nE - 1.0))
+    return i0, i1, j0, j1, True
+
+
+@njit(cache=True, inline="always")
+def _first_visit(m, b, ci, cj, i0, j0):
+    """True in exactly one of the query's cells that building b covers."""
+    return ci == max(i0, m.b_cells[b, 0]) and cj == max(j0, m.b_cells[b, 1])
+
+
+@njit(cache=True, inline="always")
+def _in_footprint(m, b, qN, qE):
+    """Horizontal point inside footprint b (crossing number, ray toward +E)."""
+    if m.is_circle[b]:
+        cN, cE, R = m.circle[b, 0], m.circle[b, 1], m.circle[b, 2]
+        return (qN - cN) * (qN - cN) + (qE - cE) * (qE - cE) < R * R
+    inside = False
+    e0, e1 = m.edge_start[b], m.edge_start[b + 1]
+    for e in range(e0, e1):
+        aN, aE = m.ea[e, 0], m.ea[e, 1]
+        bN = m.ea[e + 1 if e + 1 < e1 else e0, 0]  # the next vertex, exactly
+        if ((aN > qN) != (bN > qN)) and (qE < aE + (qN - aN) * m.eslope[e]):
+            inside = not inside
+    return inside
+
+
+@njit(cache=True, inline="always")
+def inside_building_k(m, p_n):
+    """Whether ``p_n`` is inside a building: in a footprint and below its roof."""
+    qN, qE, h = p_n[0], p_n[1], -p_n[2]
+    i0, i1, j0, j1, ok = _cell_range(m, qN, qE, qN, qE)
+    if not ok:
+        return False
+    for ci in range(i0, i1 + 1):
+        for cj in range(j0, j1 + 1):
+            c = ci * m.grid_nE + cj
+            for s in range(m.cell_start[c], m.cell_start[c + 1]):
+                b = m.cell_items[s]
+                if not _first_visit(m, b, ci, cj, i0, j0):
+                    continue
+                if h < m.tops[b] and _in_footprint(m, b, qN, qE):
+                    return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _edge_point(m, e, qN, qE):
+    """Clamped parameter t and squared distance from (qN, qE) to edge e."""
+    dN = qN - m.ea[e, 0]
+    dE = qE - m.ea[e, 1]
+    t = (dN * m.ed[e, 0] + dE * m.ed[e, 1]) * m.einv[e]
+    t = min(max(t, 0.0), 1.0)
+    rN = dN - t * m.ed[e, 0]
+    rE = dE - t * m.ed[e, 1]
+    return t, rN * rN + rE * rE
+
+
+@njit(cache=True, inline="always")
+def _edge_slide(m, e, t, vN, vE):
+    """Wall point on edge e at t and its sliding velocity (§6.3): (pN, pE, pdN, pdE).
+
+    On the edge (0 < t < 1) the point moves with the tangential velocity; at a vertex
+    it stays.
+    """
+    uN, uE = m.eu[e, 0], m.eu[e, 1]
+    vt = vN * uN + vE * uE if (t > 0.0 and t < 1.0) else 0.0
+    return m.ea[e, 0] + t * m.ed[e, 0], m.ea[e, 1] + t * m.ed[e, 1], vt * uN, vt * uE
+
+
+@njit(cache=True, inline="always")
+def _circle_slide(m, b, qN, qE, vN, vE):
+    """Closest point of circle b and its velocity (R/d)(I - r r^T) v_h (§6.3).
+
+    Returns (pN, pE, pdN, pdE, d) with d the centre distance; the direction is north
+    at the centre.
+    """
+    cN, cE, R = m.circle[b, 0], m.circle[b, 1], m.circle[b, 2]
+    rN = qN - cN
+    rE = qE - cE
+    d = math.sqrt(rN * rN + rE * rE)
+    ds = max(d, 1e-9)
+    if d > 1e-9:
+        hN, hE = rN / ds, rE / ds
+    else:
+        hN, hE = 1.0, 0.0
+    vr = vN * hN + vE * hE
+    k = R / ds
+    return cN + R * hN, cE + R * hE, k * (vN - vr * hN), k * (vE - vr * hE), d
+
+
+@njit(cache=True, inline="always")
+def _building_point(m, b, qN, qE, vN, vE):
+    """Closest wall point of building b: (distance, pN, pE, pdN, pdE), horizontal."""
+    if m.is_circle[b]:
+        pN, pE, pdN, pdE, d = _circle_slide(m, b, qN, qE, vN, vE)
+        return abs(d - m.circle[b, 2]), pN, pE, pdN, pdE
+    e0 = m.edge_start[b]
+    best, be, bt = 0.0, e0, 0.0
+    for e in range(e0, m.edge_start[b + 1]):
+        t, d2 = _edge_point(m, e, qN, qE)
+        if e == e0 or d2 < best:  # first edge attaining the minimum
+            best, be, bt = d2, e, t
+    pN, pE, pdN, pdE = _edge_slide(m, be, bt, vN, vE)
+    return math.sqrt(best), pN, pE, pdN, pdE
+
+
+@njit(cache=True, inline="always")
+def _bbox_d2(m, b, qN, qE):
+    """Squared horizontal distance from (qN, qE) to the bounding box of building b."""
+    dN = max(m.bbox[b, 0] - qN, qN - m.bbox[b, 2], 0.0)
+    dE = max(m.bbox[b, 1] - qE, qE - m.bbox[b, 3], 0.0)
+    return dN * dN + dE * dE
+
+
+@njit(cache=True, inline="always")
+def _nearest_wall(m, qN, qE, h_min):
+    """Closest wall over the buildings whose roof is above ``h_min``.
+
+    Returns (d2, b, e, t): squared horizontal distance (inf if none), building (-1),
+    edge (-1 for a circle) and the edge parameter. On ties, polygons come before
+    circles, then the lower index wins (the order of the numpy engine's argmin over
+    [all edges, all circles]).
+    """
+    best, bb, be, bt = math.inf, -1, -1, 0.0
+    circ = False
+    for b in range(m.n_buildings):
+        if not (m.tops[b] > h_min):
+            continue
+        if _bbox_d2(m, b, qN, qE) > best * (1.0 + 1e-8) + 1e-9:
+            continue  # cannot come closer, nor tie
+        if m.is_circle[b]:
+            rN = qN - m.circle[b, 0]
+            rE = qE - m.circle[b, 1]
+            dc = math.sqrt(rN * rN + rE * rE)
+            dd = (dc - m.circle[b, 2]) * (dc - m.circle[b, 2])
+            if dd < best:
+                best, bb, be, circ = dd, b, -1, True
+        else:
+            for e in range(m.edge_start[b], m.edge_start[b + 1]):
+                t, d2 = _edge_point(m, e, qN, qE)
+                if d2 < best or (d2 == best and circ):
+                    best, bb, be, bt, circ = d2, b, e, t, False
+    return best, bb, be, bt
+
+
+@njit(cache=True, inline="always")
+def closest_building_k(m, p_n, v_n, roof_margin, p_o_n, p_o_dot_n):
+    """Closest point on any building wall at the aircraft's altitude (Remark 2).
+
+    Only buildings whose roof is above ``h - roof_margin`` count (``math.inf``: all).
+    Writes ``p_o_n`` (``p_n`` if none) and its sliding velocity ``p_o_dot_n`` (down
+    component ``v_D``; pass zeros for ``v_n`` without velocities). Returns
+    ``(distance, index)``: horizontal distance (inf) and building index (-1).
+    """
+    for k in range(3):
+        p_o_n[k] = p_n[k]
+    p_o_dot_n[0] = 0.0
+    p_o_dot_n[1] = 0.0
+    p_o_dot_n[2] = v_n[2]
+    if m.n_buildings == 0:
+        return math.inf, -1
+    qN, qE = p_n[0], p_n[1]
+    d2, b, e, t = _nearest_wall(m, qN, qE, -p_n[2] - roof_margin)
+    d = math.sqrt(d2)
+    if not d < math.inf:
+        return math.inf, -1
+    if e >= 0:
+        pN, pE, pdN, pdE = _edge_slide(m, e, t, v_n[0], v_n[1])
+    else:
+        pN, pE, pdN, pdE, _ = _circle_slide(m, b, qN, qE, v_n[0], v_n[1])
+    p_o_n[0] = pN
+    p_o_n[1] = pE
+    p_o_dot_n[0] = pdN
+    p_o_dot_n[1] = pdE
+    return d, b
+
+
+@njit(cache=True, inline="always")
+def building_point_k(m, b, p_n, v_n, p_o_n, p_o_dot_n):
+    """Closest wall point of the one building ``b`` (the latched obstacle).
+
+    Writes ``p_o_n`` (``p_o_D = p_D``) and ``p_o_dot_n`` (``p_o_dot_D = v_D``);
+    returns the horizontal distance. ``b`` must be in ``[0, n_buildings)``.
+    """
+    d, pN, pE, pdN, pdE = _building_point(m, b, p_n[0], p_n[1], v_n[0], v_n[1])
+    p_o_n[0] = pN
+    p_o_n[1] = pE
+    p_o_n[2] = p_n[2]
+    p_o_dot_n[0] = pdN
+    p_o_dot_n[1] = pdE
+    p_o_dot_n[2] = v_n[2]
+    return d
+
+
+@njit(cache=True, inline="always")
+def building_distance_3d_k(m, p_n):
+    """3-D distance to the closest building solid (walls and roofs, 0 inside).
+
+    Returns ``(distance, index)``; ``(inf, -1)`` without buildings.
+    """
+    if m.n_buildings == 0:
+        return math.inf, -1
+    qN, qE, h = p_n[0], p_n[1], -p_n[2]
+    best, bb = math.inf, -1
+    for b in range(m.n_buildings):
+        dz = max(h - m.tops[b], 0.0)
+        lb = math.hypot(math.sqrt(_bbox_d2(m, b, qN, qE)), dz)
+        if lb > best * (1.0 + 1e-8) + 1e-9:
+            continue  # cannot come closer, nor tie
+        if _in_footprint(m, b, qN, qE):
+            dh = 0.0
+        else:
+            dh = _building_point(m, b, qN, qE, 0.0, 0.0)[0]
+        d3 = math.hypot(dh, dz)
+        if d3 < best:
+            best, bb = d3, b
+    if bb < 0:
+        bb = 0  # all infinite (as numpy's argmin)
+    return best, bb
+
+
+@njit(cache=True, inline="always")
+def wall_clearance_k(m, p_n):
+    """PHYSICS.md §7.3: horizontal distance to the closest wall rising above ``p_n``.
+
+    Negative (minus that distance) inside a building; inf when no roof is above.
+    """
+    if m.n_buildings == 0:
+        return math.inf
+    d2, _, _, _ = _nearest_wall(m, p_n[0], p_n[1], -p_n[2] - 0.0)
+    d = math.sqrt(d2)
+    return -d if inside_building_k(m, p_n) else d
+
+
+# --------------------------------------------------------------------------------------
+# Compiled kernels: detection box (PHYSICS.md §6.4)
+# --------------------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _hull_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
+    """Separating-axis test of the box footprint against hull b inflated by r.
+
+    The box is ``[0, L] x [-W, W]`` along (u, w) from q; every projection interval of
+    the hull is widened by r. Axes: u, w, then the hull's edge normals.
+    """
+    pu_lo, pu_hi, pw_lo, pw_hi = math.inf, -math.inf, math.inf, -math.inf
+    for k in range(m.hull_start[b], m.hull_start[b + 1]):
+        rN = m.hv[k, 0] - qN
+        rE = m.hv[k, 1] - qE
+        pu = rN * uN + rE * uE
+        pw = rN * wN + rE * wE
+        pu_lo, pu_hi = min(pu_lo, pu), max(pu_hi, pu)
+        pw_lo, pw_hi = min(pw_lo, pw), max(pw_hi, pw)
+    if pu_lo > L + r or pu_hi < -r or pw_lo > W + r or pw_hi < -W - r:
+        return False
+    cN = qN + 0.5 * L * uN  # box centre
+    cE = qE + 0.5 * L * uE
+    for k in range(m.hull_start[b], m.hull_start[b + 1]):
+        nN, nE = m.hn[k, 0], m.hn[k, 1]
+        cp = cN * nN + cE * nE
+        ext = 0.5 * L * abs(uN * nN + uE * nE) + W * abs(wN * nN + wE * nE)
+        if cp - ext > m.hhi[k] + r or cp + ext < m.hlo[k] - r:
+            return False
+    return True
+
+
+@njit(cache=True, inline="always")
+def _circle_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
+    """Exact test: circle b inflated by r meets the box footprint."""
+    rN = m.circle[b, 0] - qN
+    rE = m.circle[b, 1] - qE
+    x = rN * uN + rE * uE
+    y = rN * wN + rE * wE
+    dx = max(max(-x, x - L), 0.0)
+    dy = max(abs(y) - W, 0.0)
+    return dx * dx + dy * dy <= (m.circle[b, 2] + r) * (m.circle[b, 2] + r)
+
+
+@njit(cache=True, inline="always")
+def detect_k(m, box, p_n, x_w_n, v_n, index, p_o_n, p_o_dot_n, distance):
+    """Buildings in the detection box of one aircraft (§6.4), the K closest first.
+
+    The box footprint is the rectangle from p of length L along the horizontal
+    projection of ``x_w_n`` (north if vertical) and half-width W; a building counts if
+    the separating-axis test finds it overlapping (hull inflated by ``box.inflate``;
+    exact for circles) and its roof is above ``h - box.roof_margin``.
+
+    Args:
+        m: ``MapArrays``; box: ``DetectionBoxParams``; p_n, x_w_n, v_n: (3,) (zeros
+            for ``v_n`` without velocities).
+        index: (K,) out, building index, -1 for padding; p_o_n: (K, 3) out, closest
+            wall point at the aircraft's altitude (``p_n`` for padding); p_o_dot_n:
+            (K, 3) out, its sliding velocity (``[0, 0, v_D]`` for padding); distance:
+            (K,) out, horizontal distance (inf for padding). Sorted by (distance,
+            index).
+
+    Returns:
+        The number of buildings detected (may exceed K).
+    """
+    K = index.shape[0]
+    for k in range(K):
+        index[k] = -1
+        distance[k] = math.inf
+        for a in range(3):
+            p_o_n[k, a] = p_n[a]
+        p_o_dot_n[k, 0] = 0.0
+        p_o_dot_n[k, 1] = 0.0
+        p_o_dot_n[k, 2] = v_n[2]
+    if m.n_buildings == 0:
+        return 0
+    # box axes: u along the horizontal x_w, w to its right (y_w of a level frame)
+    x0, x1 = x_w_n[0], x_w_n[1]
+    nu = math.sqrt(x0 * x0 + x1 * x1)
+    if nu > 1e-9:
+        uN, uE = x0 / max(nu, 1e-12), x1 / max(nu, 1e-12)
+    else:
+        uN, uE = 1.0, 0.0
+    wN, wE = -uE, uN
+    L, W, r = box.length, box.half_width, box.inflate
+    qN, qE = p_n[0], p_n[1]
+    h_min = -p_n[2] - box.roof_margin
+    # grid cells under the box grown by r on its own axes (contains every hit)
+    cN, cE = qN + 0.5 * L * uN, qE + 0.5 * L * uE
+    eN = (0.5 * L + r) * abs(uN) + (W + r) * abs(wN)
+    eE = (0.5 * L + r) * abs(uE) + (W + r) * abs(wE)
+    i0, i1, j0, j1, ok = _cell_range(m, cN - eN, cE - eE, cN + eN, cE + eE)
+    if not ok:
+        return 0
+    count = 0
+    for ci in range(i0, i1 + 1):
+        for cj in range(j0, j1 + 1):
+            c = ci * m.grid_nE + cj
+            for s in range(m.cell_start[c], m.cell_start[c + 1]):
+                b = m.cell_items[s]
+                if not _first_visit(m, b, ci, cj, i0, j0):
+                    continue
+                if not (m.tops[b] > h_min):
+                    continue
+                if m.is_circle[b]:
+                    hit = _circle_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r)
+                else:
+                    hit = _hull_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r)
+                if not hit:
+                    continue
+                count += 1
+                if K == 0:
+                    continue
+                d, pN, pE, pdN, pdE = _building_point(m, b, qN, qE, v_n[0], v_n[1])
+                k = K - 1
+                if not (d < distance[k] or (d == distance[k] and b < index[k])):
+                    continue
+                # insertion into the sorted slots, dropping the last
+                while k > 0 and (
+                    d < distance[k - 1] or (d == distance[k - 1] and b < index[k - 1])
+                ):
+                    index[k] = index[k - 1]
+                    distance[k] = distance[k - 1]
+                    for a in range(3):
+                        p_o_n[k, a] = p_o_n[k - 1, a]
+                        p_o_dot_n[k, a] = p_o_dot_n[k - 1, a]
+                    k -= 1
+                index[k] = b
+                distance[k] = d
+                p_o_n[k, 0] = pN
+                p_o_n[k, 1] = pE
+                p_o_n[k, 2] = p_n[2]
+                p_o_dot_n[k, 0] = pdN
+                p_o_dot_n[k, 1] = pdE
+                p_o_dot_n[k, 2] = v_n[2]
+    return count
+
+
+# --------------------------------------------------------------------------------------
+# Compiled kernels: other UAVs, one env ((U, 3) arrays)
+# --------------------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def detect_uavs_k(
+    p_n,
+    v_n,
+    x_w_n,
+    y_w_n,
+    use_y_w,
+    alive,
+    i,
+    box,
+    r_uav,
+    proximity,
+    p_o_n,
+    p_o_dot_n,
+    distance,
+    centre_distance,
+    in_box,
+    valid,
+):
+    """Other UAVs of one env as obstacles for aircraft i (§6.4), row i of [self, other].
+
+    The 3-D box is ``x_w in [0, L]``, ``|y_w| <= W``, ``|z_w| <= H`` from ``p_n[i]``.
+    Without ``use_y_w`` the box is the wings-level wind frame (y_w horizontal, to the
+    right of x_w); else ``y_w_n[i]`` (made orthogonal to x_w) rolls it.
+
+    Args:
+        p_n, v_n, x_w_n, y_w_n: (U, 3) positions, velocities, wind-frame axes of the
+            env (``y_w_n`` read only with ``use_y_w``); alive: (U,) bool; i: self;
+            box: ``DetectionBoxParams``; r_uav: protective-sphere radius, m;
+            proximity: omnidirectional detection radius on centre distance, m.
+        p_o_n: (U, 3) out, the point of other j's sphere closest to self;
+            p_o_dot_n: (U, 3) out, ``v_n[j]``; distance: (U,) out, centre distance
+            minus r_uav; centre_distance: (U,) out (inf for j = i); in_box: (U,) out,
+            the sphere meets the box (both alive); valid: (U,) out,
+            ``in_box or centre_distance < proximity``, both alive, never self.
+    """
+    U = p_n.shape[0]
+    x0, x1, x2 = x_w_n[i, 0], x_w_n[i, 1], x_w_n[i, 2]
+    nx = max(math.sqrt(x0 * x0 + x1 * x1 + x2 * x2), 1e-12)
+    x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
+    if not use_y_w:
+        ny = math.sqrt(x1 * x1 + x0 * x0)  # |(-x1, x0, 0)|
+        if ny > 1e-9:
+            sy = max(ny, 1e-12)
+            y0, y1 = -x1 / sy, x0 / sy
+        else:
+            y0, y1 = 0.0, 1.0
+        y2 = 0.0
+    else:
+        y0, y1, y2 = y_w_n[i, 0], y_w_n[i, 1], y_w_n[i, 2]
+        s = y0 * x0 + y1 * x1 + y2 * x2
+        y0, y1, y2 = y0 - s * x0, y1 - s * x1, y2 - s * x2
+        ny = max(math.sqrt(y0 * y0 + y1 * y1 + y2 * y2), 1e-12)
+        y0, y1, y2 = y0 / ny, y1 / ny, y2 / ny
+    z0 = x1 * y2 - x2 * y1  # z_w = x_w x y_w
+    z1 = x2 * y0 - x0 * y2
+    z2 = x0 * y1 - x1 * y0
+    L, W, H = box.length, box.half_width, box.half_height
+    for j in range(U):
+        r0 = p_n[j, 0] - p_n[i, 0]  # other - self
+        r1 = p_n[j, 1] - p_n[i, 1]
+        r2 = p_n[j, 2] - p_n[i, 2]
+        dc = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) if j != i else math.inf
+        x = r0 * x0 + r1 * x1 + r2 * x2
+        y = r0 * y0 + r1 * y1 + r2 * y2
+        z = r0 * z0 + r1 * z1 + r2 * z2
+        dx = max(max(-x, x - L), 0.0)
+        dy = max(abs(y) - W, 0.0)
+        dz = max(abs(z) - H, 0.0)
+        inb = dx * dx + dy * dy + dz * dz <= r_uav * r_uav and j != i
+        pair = alive[i] and alive[j] and j != i
+        in_box[j] = inb and pair
+        valid[j] = (inb or dc < proximity) and pair
+        k = r_uav / (max(dc, 1e-9) if dc < math.inf else 1.0)
+        p_o_n[j, 0] = p_n[j, 0] - k * r0
+        p_o_n[j, 1] = p_n[j, 1] - k * r1
+        p_o_n[j, 2] = p_n[j, 2] - k * r2
+        for a in range(3):
+            p_o_dot_n[j, a] = v_n[j, a]
+        distance[j] = dc - r_uav
+        centre_distance[j] = dc
+
+
+@njit(cache=True, inline="always")
+def min_uav_distance_k(p_n, alive, i):
+    """Centre distance (m) from aircraft i to the closest other alive one of its env.
+
+    ``p_n`` (U, 3), ``alive`` (U,); inf if there is none or i is dead.
+    """
+    best = math.inf
+    if not alive[i]:
+        return best
+    for j in range(p_n.shape[0]):
+        if j == i or not alive[j]:
+            continue
+        r0 = p_n[j, 0] - p_n[i, 0]
+        r1 = p_n[j, 1] - p_n[i, 1]
+        r2 = p_n[j, 2] - p_n[i, 2]
+        best = min(best, r0 * r0 + r1 * r1 + r2 * r2)
+    return math.sqrt(best)
+
+
+# --------------------------------------------------------------------------------------
+# Compiled kernels: swept collisions
+# --------------------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def swept_ground_k(m, p0_n, p1_n):
+    """Fraction of the substep p0 -> p1 at which the AGL reaches 0 (inf if it doesn't).
+
+    0 if the aircraft starts at or below the ground and ends there.
+    """
+    g0 = height_above_ground_k(m, p0_n)
+    g1 = height_above_ground_k(m, p1_n)
+    if not g1 <= 0:
+        return math.inf
+    t = g0 / (g0 - g1) if g0 > 0 else 0.0
+    return min(max(t, 0.0), 1.0)
+
+
+@njit(cache=True, inline="always")
+def _earlier(t, c, b, bt, bc, bb):
+    """(t, category, building) before (bt, bc, bb), lexicographically."""
+    return t < bt or (t == bt and (c < bc or (c == bc and b < bb)))
+
+
+@njit(cache=True, inline="always")
+def swept_buildings_k(m, p0_n, p1_n):
+    """First building entry of the point segment p0 -> p1: ``(t, index)``.
+
+    Events: a wall crossed below the roof, a descent through a roof, ending inside a
+    footprint below its roof (t = 1), for a circle also starting inside (t = 0).
+    ``(inf, -1)`` if none. Ties: the numpy engine's order (polygon walls, roofs, ends,
+    then circles; lower index first).
+    """
+    q0N, q0E, h0 = p0_n[0], p0_n[1], -p0_n[2]
+    q1N, q1E, h1 = p1_n[0], p1_n[1], -p1_n[2]
+    sN = q1N - q0N
+    sE = q1E - q0E
+    dh = h0 - h1
+    bt, bc, bb = math.inf, 4, -1
+    if m.n_buildings == 0:
+        return bt, bb
+    i0, i1, j0, j1, ok = _cell_range(
+        m, min(q0N, q1N), min(q0E, q1E), max(q0N, q1N), max(q0E, q1E)
+    )
+    if not ok:
+        return bt, bb
+    for ci in range(i0, i1 + 1):
+        for cj in range(j0, j1 + 1):
+            c = ci * m.grid_nE + cj
+            for s in range(m.cell_start[c], m.cell_start[c + 1]):
+                b = m.cell_items[s]
+                if not _first_visit(m, b, ci, cj, i0, j0):
+                    continue
+                top = m.tops[b]
+                through = h0 >= top and h1 < top  # descends through the roof level
+                tr = (h0 - top) / dh if through else 0.0
+                qrN = q0N + tr * sN  # horizontal point there
+                qrE = q0E + tr * sE
+                if m.is_circle[b]:
+                    cN, cE, R = m.circle[b, 0], m.circle[b, 1], m.circle[b, 2]
+                    wN = q0N - cN
+                    wE = q0E - cE
+                    A = sN * sN + sE * sE
+                    Bq = 2.0 * (wN * sN + wE * sE)
+                    C = (wN * wN + wE * wE) - R * R
+                    disc = Bq * Bq - 4 * A * C
+                    sq = math.sqrt(max(disc, 0.0))
+                    t1 = (-Bq - sq) / (2 * A) if A > 1e-12 else math.inf
+                    if C <= 0:
+                        t1 = 0.0  # starts inside the footprint
+                    tw = math.inf
+                    if (
+                        disc >= 0
+                        and t1 >= 0
+                        and t1 <= 1
+                        and (h0 + t1 * (h1 - h0)) < top
+                    ):
+                        tw = t1
+                    if through and (
+                        (qrN - cN) * (qrN - cN) + (qrE - cE) * (qrE - cE) <= R * R
+                    ):
+                        tw = min(tw, tr)
+                    if (q1N - cN) * (q1N - cN) + (q1E - cE) * (q1E - cE) < R * R and (
+                        h1 < top
+                    ):
+                        tw = min(tw, 1.0)
+                    if tw < math.inf and _earlier(tw, 3, b, bt, bc, bb):
+                        bt, bc, bb = tw, 3, b
+                    continue
+                # polygon walls: q0 + t s = a + u d with t, u in [0, 1], below the roof
+                tw = math.inf
+                for e in range(m.edge_start[b], m.edge_start[b + 1]):
+                    dN, dE = m.ed[e, 0], m.ed[e, 1]
+                    den = sN * dE - sE * dN
+                    if not abs(den) > 1e-12:
+                        continue
+                    wN = m.ea[e, 0] - q0N
+                    wE = m.ea[e, 1] - q0E
+                    t = (wN * dE - wE * dN) / den
+                    u = (wN * sE - wE * sN) / den
+                    if (
+                        t >= 0
+                        and t <= 1
+                        and u >= 0
+                        and u <= 1
+                        and (h0 + t * (h1 - h0)) < top
+                    ):
+                        tw = min(tw, t)
+                if tw < math.inf and _earlier(tw, 0, b, bt, bc, bb):
+                    bt, bc, bb = tw, 0, b
+                if through and _in_footprint(m, b, qrN, qrE):
+                    if _earlier(tr, 1, b, bt, bc, bb):
+                        bt, bc, bb = tr, 1, b
+                if h1 < top and _in_footprint(m, b, q1N, q1E):
+                    if _earlier(1.0, 2, b, bt, bc, bb):
+                        bt, bc, bb = 1.0, 2, b
+    return bt, bb
+
+
+@njit(cache=True, inline="always")
+def swept_uav_k(p0_n, p1_n, alive, i, dmin):
+    """First time in [0, 1] at which aircraft i comes closer than dmin to another.
+
+    ``p0_n``, ``p1_n``: (U, 3) positions of the env at the start and end of the
+    substep (linear relative motion); ``alive`` (U,). Returns ``(t, j)``,
+    ``(inf, -1)`` if none (the lowest j on ties).
+    """
+    bt, bj = math.inf, -1
+    if not alive[i]:
+        return bt, bj
+    for j in range(p0_n.shape[0]):
+        if j == i or not alive[j]:
+            continue
+        r0 = p0_n[i, 0] - p0_n[j, 0]  # self - other at the start
+        r1 = p0_n[i, 1] - p0_n[j, 1]
+        r2 = p0_n[i, 2] - p0_n[j, 2]
+        d0 = (p1_n[i, 0] - p1_n[j, 0]) - r0  # its change over the substep
+        d1 = (p1_n[i, 1] - p1_n[j, 1]) - r1
+        d2 = (p1_n[i, 2] - p1_n[j, 2]) - r2
+        A = d0 * d0 + d1 * d1 + d2 * d2
+        Bq = 2.0 * (r0 * d0 + r1 * d1 + r2 * d2)
+        C = (r0 * r0 + r1 * r1 + r2 * r2) - dmin * dmin
+        disc = Bq * Bq - 4 * A * C
+        As = A if A > 0 else 1.0
+        t1 = (-Bq - math.sqrt(max(disc, 0.0))) / (2 * As)
+        if not (A > 0 and disc >= 0):
+            t1 = math.inf
+        if C < 0:
+            t1 = 0.0  # already closer than dmin
+        if t1 >= 0 and t1 <= 1 and t1 < bt:
+            bt, bj = t1, j
+    return bt, bj
+
+
+@njit(cache=True, inline="always")
+def collisions_k(m, p0_n, p1_n, alive, dmin, uavs, kind, other, t, p_hit_n):
+    """First collision of each aircraft of one env within a substep.
+
+    Aircraft are points for the ground and the buildings (swept segments
+    ``p0_n[u] -> p1_n[u]``); UAV pairs collide when their centres come closer than
+    ``dmin = 2 r_uav_collision`` (with ``uavs``). The earliest event wins; on a tie
+    ground, then buildings, then UAVs.
+
+    Args:
+        m: ``MapArrays``; p0_n, p1_n: (U, 3); alive: (U,) bool (dead aircraft neither
+            collide nor are hit); dmin: m; uavs: bool.
+        kind: (U,) int8 out, ``COLLISION_*``; other: (U,) out, building or UAV index,
+            else -1; t: (U,) out, fraction of the substep at contact (inf if none);
+            p_hit_n: (U, 3) out, ``p0 + t (p1 - p0)`` (t = 1 if none).
+    """
+    for u in range(p0_n.shape[0]):
+        tk, kk, ok = math.inf, COLLISION_NONE, -1
+        if alive[u]:
+            tg = swept_ground_k(m, p0_n[u], p1_n[u])
+            if tg < tk:
+                tk, kk = tg, COLLISION_GROUND
+            tb, ib = swept_buildings_k(m, p0_n[u], p1_n[u])
+            if tb < tk:
+                tk, kk, ok = tb, COLLISION_BUILDING, ib
+            if uavs:
+                tu, iu = swept_uav_k(p0_n, p1_n, alive, u, dmin)
+                if tu < tk:
+                    tk, kk, ok = tu, COLLISION_UAV, iu
+        kind[u] = kk
+        other[u] = ok
+        t[u] = tk
+        tt = tk if tk < math.inf else 1.0
+        for a in range(3):
+            p_hit_n[u, a] = p0_n[u, a] + tt * (p1_n[u, a] - p0_n[u, a])
+
+
+# --------------------------------------------------------------------------------------
+# Compiled loops behind the public API (one call per query)
+# --------------------------------------------------------------------------------------
+
+
+@njit(cache=True, _nrt=False)
+def _hf_height_loop(origin, spacing, z, ne, out):
+    for k in range(ne.shape[0]):
+        out[k] = hf_height_k(origin, spacing, z, ne[k, 0], ne[k, 1])
+
+
+@njit(cache=True, _nrt=False)
+def _hf_gradient_loop(origin, spacing, z, ne, out):
+    for k in range(ne.shape[0]):
+        out[k, 0], out[k, 1] = hf_gradient_k(origin, spacing, z, ne[k, 0], ne[k, 1])
+
+
+@njit(cache=True, _nrt=False)
+def _ground_height_loop(m, ne, out):
+    for k in range(ne.shape[0]):
+        out[k] = ground_height_k(m, ne[k, 0], ne[k, 1])
+
+
+@njit(cache=True, _nrt=False)
+def _ground_normal_loop(m, ne, out):
+    for k in range(ne.shape[0]):
+        ground_normal_k(m, ne[k, 0], ne[k, 1], out[k])
+
+
+@njit(cache=True, _nrt=False)
+def _hag_loop(m, p, out):
+    for k in range(p.shape[0]):
+        out[k] = height_above_ground_k(m, p[k])
+
+
+@njit(cache=True, _nrt=False)
+def _ground_loop(m, p, v, closest, p_g, h_agl, p_g_dot, normal):
+    for k in range(p.shape[0]):
+        h_agl[k] = ground_k(m, p[k], v[k], closest, p_g[k], p_g_dot[k], normal[k])
+
+
+@njit(cache=True, _nrt=False)
+def _inside_loop(m, p, out):
+    for k in range(p.shape[0]):
+        out[k] = inside_building_k(m, p[k])
+
+
+@njit(cache=True, _nrt=False)
+def _closest_loop(m, p, v, roof_margin, p_o, p_o_dot, dist, index, inside):
+    for k in range(p.shape[0]):
+        dist[k], index[k] = closest_building_k(
+            m, p[k], v[k], roof_margin, p_o[k], p_o_dot[k]
+        )
+        inside[k] = inside_building_k(m, p[k])
+
+
+@njit(cache=True, _nrt=False)
+def _building_points_loop(m, p, index, v, p_o, p_o_dot, dist):
+    for k in range(p.shape[0]):
+        dist[k] = building_point_k(m, index[k], p[k], v[k], p_o[k], p_o_dot[k])
+
+
+@njit(cache=True, _nrt=False)
+def _distance_3d_loop(m, p, dist, index):
+    for k in range(p.shape[0]):
+        dist[k], index[k] = building_distance_3d_k(m, p[k])
+
+
+@njit(cache=True, _nrt=False)
+def _wall_clearance_loop(m, p, out):
+    for k in range(p.shape[0]):
+        out[k] = wall_clearance_k(m, p[k])
+
+
+@njit(cache=True, _nrt=False)
+def _detect_loop(m, box, p, x_w, v, index, p_o, p_o_dot, dist, count):
+    for k in range(p.shape[0]):
+        count[k] = detect_k(
+            m, box, p[k], x_w[k], v[k], index[k], p_o[k], p_o_dot[k], dist[k]
+        )
+
+
+@njit(cache=True, _nrt=False)
+def _detect_uavs_loop(
+    p, v, x_w, y_w, use_y_w, alive, box, r_uav, proximity, p_o, p_o_dot, d, dc, ib, ok
+):
+    for e in range(p.shape[0]):
+        for i in range(p.shape[1]):
+            detect_uavs_k(
+                p[e],
+                v[e],
+                x_w[e],
+                y_w[e],
+                use_y_w,
+                alive[e],
+                i,
+                box,
+                r_uav,
+                proximity,
+                p_o[e, i],
+                p_o_dot[e, i],
+                d[e, i],
+                dc[e, i],
+                ib[e, i],
+                ok[e, i],
+            )
+
+
+@njit(cache=True, _nrt=False)
+def _min_uav_loop(p, alive, out):
+    for e in range(p.shape[0]):
+        for i in range(p.shape[1]):
+            out[e, i] = min_uav_distance_k(p[e], alive[e], i)
+
+
+@njit(cache=True, _nrt=False)
+def _collisions_loop(m, p0, p1, alive, dmin, uavs, kind, other, t, p_hit):
+    for e in range(p0.shape[0]):
+        collisions_k(
+            m, p0[e], p1[e], alive[e], dmin, uavs, kind[e], other[e], t[e], p_hit[e]
+        )
 
 
 # --------------------------------------------------------------------------------------
@@ -453,35 +1626,10 @@ def _as_points(p_n: ArrayLike, name: str = "p_n") -> tuple[FloatArray, tuple]:
 # --------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True, eq=False)
-class _Packed:
-    """Flat building arrays; B buildings, m polygon edges, c circles, mh hull edges."""
-
-    tops: FloatArray  # (B,) roof altitude, m (up)
-    names: tuple
-    # polygon edges a -> a + d, sorted by owner
-    ea: FloatArray  # (m, 2)
-    ed: FloatArray  # (m, 2)
-    einv: FloatArray  # (m,) 1/|d|^2
-    eu: FloatArray  # (m, 2) unit direction
-    eslope: FloatArray  # (m,) dE/dN for the crossing test (0 where dN = 0)
-    eowner: IntArray  # (m,) building index
-    egpos: IntArray  # (m,) slot of the owner in poly_ids
-    estarts: IntArray  # (Bp,) first edge of each polygon building
-    poly_ids: IntArray  # (Bp,) building index of each polygon building
-    # convex hulls for SAT
-    hv: FloatArray  # (mh, 2) hull vertices
-    hn: FloatArray  # (mh, 2) outward unit edge normals
-    hlo: FloatArray  # (mh,) min of the hull projected on hn
-    hhi: FloatArray  # (mh,) max
-    hstarts: IntArray  # (Bp,)
-    # circles
-    cc: FloatArray  # (c, 2)
-    cr: FloatArray  # (c,)
-    circ_ids: IntArray  # (c,)
-    # broad info
-    centroid: FloatArray  # (B, 2)
-    bound_r: FloatArray  # (B,) bounding radius about centroid
+def _alive(alive: ArrayLike | None, lead: tuple) -> BoolArray:
+    if alive is None:
+        return np.ones(lead, dtype=np.bool_)
+    return _c(np.broadcast_to(np.asarray(alive, dtype=np.bool_), lead))
 
 
 class UrbanMap:
@@ -502,7 +1650,7 @@ class UrbanMap:
         (30.0, [0.0, -50.0, -50.0])
     """
 
-    __slots__ = ("_buildings", "_ground", "_pk", "name")
+    __slots__ = ("_buildings", "_ground", "_arrays", "name")
 
     def __init__(
         self,
@@ -513,92 +1661,14 @@ class UrbanMap:
         self._buildings = tuple(buildings)
         self._ground = ground
         self.name = name
-        self._pk = self._pack()
-
-    # ---------------------------------------------------------------- construction
-    def _pack(self) -> _Packed:
-        tops, names, centroids, bound = [], [], [], []
-        ea, ed, eowner, estarts, poly_ids = [], [], [], [], []
-        hv, hn, hlo, hhi, hstarts = [], [], [], [], []
-        cc, cr, circ_ids = [], [], []
-        m = mh = 0
-        for i, b in enumerate(self._buildings):
-            if isinstance(b, Cylinder):
-                cen = np.asarray(b.center_ne)
-                cc.append(cen)
-                cr.append(b.radius)
-                circ_ids.append(i)
-                bound.append(b.radius)
-            elif isinstance(b, Box | Polygon):
-                poly = b.to_polygon()
-                v = poly.vertices_ne
-                cen = v.mean(axis=0)
-                bound.append(float(np.max(np.linalg.norm(v - cen, axis=1))))
-                a = v
-                d = np.roll(v, -1, axis=0) - v
-                ea.append(a)
-                ed.append(d)
-                eowner.append(np.full(len(v), i))
-                estarts.append(m)
-                m += len(v)
-                poly_ids.append(i)
-                h = _convex_hull(v)
-                hd = np.roll(h, -1, axis=0) - h
-                nrm = np.stack([hd[:, 1], -hd[:, 0]], axis=1)  # outward for CCW in N-E
-                nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-                proj = nrm @ h.T  # (kh, kh)
-                hv.append(h)
-                hn.append(nrm)
-                hlo.append(proj.min(axis=1))
-                hhi.append(proj.max(axis=1))
-                hstarts.append(mh)
-                mh += len(h)
-            else:
-                raise TypeError(f"building {i}: unsupported type {type(b).__name__}")
-            base = 0.0 if self._ground is None else float(self._ground.height(cen))
-            tops.append(base + b.height)
-            names.append(b.name)
-            centroids.append(cen)
-
-        def cat(xs, shape):
-            return _frozen(np.concatenate(xs) if xs else np.zeros(shape))
-
-        def icat(xs):
-            return _frozen(np.concatenate(xs) if xs else np.zeros(0), np.int64)
-
-        ea_, ed_ = cat(ea, (0, 2)), cat(ed, (0, 2))
-        len2 = np.sum(ed_**2, axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            slope = np.where(
-                ed_[:, 0] != 0,
-                ed_[:, 1] / np.where(ed_[:, 0] != 0, ed_[:, 0], 1.0),
-                0.0,
-            )
-        return _Packed(
-            tops=_frozen(tops),
-            names=tuple(names),
-            ea=ea_,
-            ed=ed_,
-            einv=_frozen(1.0 / np.maximum(len2, _EPS)),
-            eu=_frozen(ed_ / np.sqrt(np.maximum(len2, _EPS))[:, None]),
-            eslope=_frozen(slope),
-            eowner=icat(eowner),
-            egpos=_frozen(np.searchsorted(poly_ids, icat(eowner)), np.int64),
-            estarts=_frozen(estarts, np.int64),
-            poly_ids=_frozen(poly_ids, np.int64),
-            hv=cat(hv, (0, 2)),
-            hn=cat(hn, (0, 2)),
-            hlo=cat(hlo, (0,)),
-            hhi=cat(hhi, (0,)),
-            hstarts=_frozen(hstarts, np.int64),
-            cc=_frozen(np.array(cc).reshape(-1, 2)),
-            cr=_frozen(cr),
-            circ_ids=_frozen(circ_ids, np.int64),
-            centroid=_frozen(np.array(centroids).reshape(-1, 2)),
-            bound_r=_frozen(bound),
-        )
+        self._arrays = _pack(self._buildings, ground)
 
     # ---------------------------------------------------------------- properties
+    @property
+    def arrays(self) -> MapArrays:
+        """The packed ``MapArrays`` (argument ``m`` of the compiled kernels)."""
+        return self._arrays
+
     @property
     def buildings(self) -> tuple[Building, ...]:
         """The buildings as given (index i of every result)."""
@@ -612,7 +1682,7 @@ class UrbanMap:
     @property
     def tops(self) -> FloatArray:
         """(B,) roof altitudes above the datum, m (read-only)."""
-        return self._pk.tops
+        return self._arrays.tops
 
     @property
     def ground_field(self) -> HeightField | None:
@@ -622,13 +1692,13 @@ class UrbanMap:
     @property
     def edges(self) -> FloatArray:
         """(m, 2, 2) polygon edges ``[start, end]`` in (N, E), packed by owner."""
-        pk = self._pk
-        return np.stack([pk.ea, pk.ea + pk.ed], axis=1)
+        a = self._arrays
+        return np.stack([a.ea, a.ea + a.ed], axis=1)
 
     @property
     def edge_owner(self) -> IntArray:
         """(m,) building index of each packed edge."""
-        return self._pk.eowner
+        return self._arrays.eowner
 
     def footprint(self, i: int) -> FloatArray:
         """(k, 2) footprint of building i (a 64-gon for a cylinder), for plots."""
@@ -649,150 +1719,6 @@ class UrbanMap:
         g = "flat" if self._ground is None else "height field"
         return f"UrbanMap({self.n_buildings} buildings, {g} ground, name={self.name!r})"
 
-    # ---------------------------------------------------------------- core kernels
-    def _edge_terms(self, q: FloatArray):
-        """Per (aircraft, edge): clamped parameter t (n, m) and squared distance."""
-        pk = self._pk
-        dN = q[:, 0:1] - pk.ea[:, 0]
-        dE = q[:, 1:2] - pk.ea[:, 1]
-        t = np.clip((dN * pk.ed[:, 0] + dE * pk.ed[:, 1]) * pk.einv, 0.0, 1.0)
-        rN = dN - t * pk.ed[:, 0]
-        rE = dE - t * pk.ed[:, 1]
-        return t, rN * rN + rE * rE
-
-    def _crossing_parity(self, qN: FloatArray, qE: FloatArray) -> BoolArray:
-        """Inside-footprint flags (n, Bp) by the crossing number (ray toward +E).
-
-        ``qN``, ``qE`` broadcast against (n, m) (per-edge query points allowed).
-        """
-        pk = self._pk
-        aN, aE = pk.ea[:, 0], pk.ea[:, 1]
-        bN = aN + pk.ed[:, 0]
-        straddle = (aN > qN) != (bN > qN)
-        cross = straddle & (qE < aE + (qN - aN) * pk.eslope)
-        return np.bitwise_xor.reduceat(cross, pk.estarts, axis=1)
-
-    def _inside_footprints(self, q: FloatArray) -> BoolArray:
-        """(n, B) bool: horizontal point inside each footprint."""
-        pk = self._pk
-        n, B = len(q), self.n_buildings
-        out = np.zeros((n, B), dtype=bool)
-        if len(pk.poly_ids):
-            out[:, pk.poly_ids] = self._crossing_parity(q[:, 0:1], q[:, 1:2])
-        if len(pk.circ_ids):
-            r2 = (q[:, None, 0] - pk.cc[:, 0]) ** 2 + (q[:, None, 1] - pk.cc[:, 1]) ** 2
-            out[:, pk.circ_ids] = r2 < pk.cr**2
-        return out
-
-    def _closest_global(
-        self,
-        q: FloatArray,
-        vh: FloatArray | None,
-        h: FloatArray,
-        margin: float | None,
-    ):
-        """Closest wall over all buildings: one argmin over edges and circles.
-
-        Args:
-            q: (n, 2) horizontal positions; vh: (n, 2) horizontal velocities or None;
-            h: (n, 1) altitudes; margin: roof margin or None (all buildings).
-
-        Returns:
-            d (n,) distance (inf if none), idx (n,) building (-1), pt (n, 2),
-            pdot (n, 2).
-        """
-        pk = self._pk
-        n, m, c = len(q), len(pk.ea), len(pk.cc)
-        rows = np.arange(n)
-        parts = []
-        if m:
-            t, d2 = self._edge_terms(q)
-            if margin is not None:
-                d2 = np.where(pk.tops[pk.eowner] > h - margin, d2, np.inf)
-            parts.append(d2)
-        if c:
-            r = q[:, None, :] - pk.cc  # (n, c, 2)
-            dc = np.sqrt(r[..., 0] ** 2 + r[..., 1] ** 2)
-            dd = (dc - pk.cr) ** 2
-            if margin is not None:
-                dd = np.where(pk.tops[pk.circ_ids] > h - margin, dd, np.inf)
-            parts.append(dd)
-        allp = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
-        j = np.argmin(allp, axis=1)
-        d = np.sqrt(allp[rows, j])
-        pdot = np.zeros((n, 2))
-        if m:
-            e = np.minimum(j, m - 1)
-            te = t[rows, e]
-            pt = pk.ea[e] + te[:, None] * pk.ed[e]
-            idx = pk.eowner[e]
-            if vh is not None:
-                u = pk.eu[e]
-                slide = (te > 0.0) & (te < 1.0)
-                vt = np.where(slide, vh[:, 0] * u[:, 0] + vh[:, 1] * u[:, 1], 0.0)
-                pdot = vt[:, None] * u
-        if c:
-            k = np.clip(j - m, 0, c - 1)
-            rk = r[rows, k]
-            dk = dc[rows, k]
-            ds = np.maximum(dk, 1e-9)
-            rhat = np.where(dk[:, None] > 1e-9, rk / ds[:, None], [1.0, 0.0])
-            pt_c = pk.cc[k] + pk.cr[k, None] * rhat
-            if vh is not None:
-                tang = vh - np.sum(vh * rhat, axis=1, keepdims=True) * rhat
-                pdot_c = (pk.cr[k] / ds)[:, None] * tang
-            else:
-                pdot_c = pdot
-            if m:
-                is_c = (j >= m)[:, None]
-                pt = np.where(is_c, pt_c, pt)
-                pdot = np.where(is_c, pdot_c, pdot)
-                idx = np.where(j >= m, pk.circ_ids[k], idx)
-            else:
-                pt, pdot, idx = pt_c, pdot_c, pk.circ_ids[k]
-        idx = np.where(np.isfinite(d), idx, -1)
-        return d, idx, pt, pdot
-
-    def _per_building(self, q: FloatArray, vh: FloatArray | None):
-        """Closest wall point per (aircraft, building).
-
-        Returns:
-            dist (n, B) horizontal distance, pt (n, B, 2) point (N, E), pdot (n, B, 2)
-            sliding velocity (zeros if ``vh`` is None).
-        """
-        pk = self._pk
-        n, B = len(q), self.n_buildings
-        dist = np.empty((n, B))
-        pt = np.empty((n, B, 2))
-        pdot = np.zeros((n, B, 2))
-        if len(pk.poly_ids):
-            t, d2 = self._edge_terms(q)
-            gmin = np.minimum.reduceat(d2, pk.estarts, axis=1)  # (n, Bp)
-            # local index of the first edge attaining the group minimum
-            m = d2.shape[1]
-            cand = np.where(d2 <= gmin[:, pk.egpos], np.arange(m), m)
-            e = np.minimum.reduceat(cand, pk.estarts, axis=1)  # (n, Bp) edge index
-            ts = np.take_along_axis(t, e, axis=1)
-            dist[:, pk.poly_ids] = np.sqrt(gmin)
-            pt[:, pk.poly_ids] = pk.ea[e] + ts[..., None] * pk.ed[e]
-            if vh is not None:
-                u = pk.eu[e]  # (n, Bp, 2)
-                vt = np.sum(vh[:, None, :] * u, axis=-1)
-                slide = (ts > 0.0) & (ts < 1.0)
-                pdot[:, pk.poly_ids] = np.where(slide, vt, 0.0)[..., None] * u
-        if len(pk.circ_ids):
-            r = q[:, None, :] - pk.cc  # (n, c, 2)
-            d = np.sqrt(np.sum(r * r, axis=-1))
-            ds = np.maximum(d, 1e-9)
-            rhat = np.where(d[..., None] > 1e-9, r / ds[..., None], [1.0, 0.0])
-            dist[:, pk.circ_ids] = np.abs(d - pk.cr)
-            pt[:, pk.circ_ids] = pk.cc + pk.cr[:, None] * rhat
-            if vh is not None:
-                vv = vh[:, None, :]
-                tang = vv - np.sum(vv * rhat, axis=-1, keepdims=True) * rhat
-                pdot[:, pk.circ_ids] = (pk.cr / ds)[..., None] * tang
-        return dist, pt, pdot
-
     # ---------------------------------------------------------------- buildings
     def inside_building(self, p_n: ArrayLike) -> BoolArray:
         """Whether each aircraft is inside a building (in a footprint, below its roof).
@@ -804,10 +1730,9 @@ class UrbanMap:
             (...) bool.
         """
         p, lead = _as_points(p_n)
-        if self.n_buildings == 0:
-            return np.zeros(lead, dtype=bool)
-        ins = self._inside_footprints(p[:, :2]) & (-p[:, 2:3] < self._pk.tops)
-        return ins.any(axis=1).reshape(lead)
+        out = np.empty(len(p), dtype=np.bool_)
+        _inside_loop(self._arrays, p, out)
+        return out.reshape(lead)
 
     def closest_building_points(
         self,
@@ -828,43 +1753,20 @@ class UrbanMap:
             ``ClosestBuilding`` (see its fields).
         """
         p, lead = _as_points(p_n)
+        v = _like(v_n, lead)
         n = len(p)
-        v = (
-            None
-            if v_n is None
-            else np.broadcast_to(np.asarray(v_n, dtype=np.float64), (*lead, 3)).reshape(
-                -1, 3
-            )
-        )
-        out_p = p.copy()
-        out_pd = np.zeros((n, 3))
-        if v is not None:
-            out_pd[:, 2] = v[:, 2]
-        if self.n_buildings == 0:
-            z = np.zeros(n, dtype=bool)
-            return ClosestBuilding(
-                out_p.reshape(*lead, 3),
-                out_pd.reshape(*lead, 3),
-                np.full(lead, np.inf),
-                np.full(lead, -1),
-                z.reshape(lead),
-                z.reshape(lead),
-            )
-        h = -p[:, 2:3]
-        d, idx, pt, pdot = self._closest_global(
-            p[:, :2], None if v is None else v[:, :2], h, roof_margin
-        )
-        inside = (self._inside_footprints(p[:, :2]) & (h < self._pk.tops)).any(axis=1)
-        valid = np.isfinite(d)
-        out_p[:, :2] = np.where(valid[:, None], pt, p[:, :2])
-        out_pd[:, :2] = np.where(valid[:, None], pdot, 0.0)
+        p_o, p_o_dot = np.empty((n, 3)), np.empty((n, 3))
+        dist, index = np.empty(n), np.empty(n, dtype=np.int64)
+        inside = np.empty(n, dtype=np.bool_)
+        margin = math.inf if roof_margin is None else float(roof_margin)
+        _closest_loop(self._arrays, p, v, margin, p_o, p_o_dot, dist, index, inside)
         return ClosestBuilding(
-            out_p.reshape(*lead, 3),
-            out_pd.reshape(*lead, 3),
-            d.reshape(lead),
-            idx.reshape(lead),
+            p_o.reshape(*lead, 3),
+            p_o_dot.reshape(*lead, 3),
+            dist.reshape(lead),
+            index.reshape(lead),
             inside.reshape(lead),
-            valid.reshape(lead),
+            (index >= 0).reshape(lead),
         )
 
     def building_points(
@@ -883,23 +1785,19 @@ class UrbanMap:
             ``(p_o_n (n, 3), p_o_dot_n (n, 3), distance (n,))`` as in
             ``closest_building_points`` (``p_o_D = p_D``, ``p_o_dot_D = v_D``).
         """
-        p = np.asarray(p_n, dtype=np.float64).reshape(-1, 3)
+        p = _c(np.asarray(p_n, dtype=np.float64).reshape(-1, 3))
         n = len(p)
-        idx = np.asarray(index, dtype=np.int64).reshape(n)
+        idx = _c(np.asarray(index, dtype=np.int64).reshape(n))
         if n and (np.any(idx < 0) or np.any(idx >= self.n_buildings)):
             raise ValueError("building_points: index out of range")
-        v = None if v_n is None else np.asarray(v_n, dtype=np.float64).reshape(n, 3)
-        out_p = p.copy()
-        out_pd = np.zeros((n, 3))
-        if v is not None:
-            out_pd[:, 2] = v[:, 2]
-        if n == 0:
-            return out_p, out_pd, np.zeros(0)
-        dist, pt, pdot = self._per_building(p[:, :2], None if v is None else v[:, :2])
-        r = np.arange(n)
-        out_p[:, :2] = pt[r, idx]
-        out_pd[:, :2] = pdot[r, idx]
-        return out_p, out_pd, dist[r, idx]
+        v = (
+            np.zeros((n, 3))
+            if v_n is None
+            else _c(np.asarray(v_n, dtype=np.float64).reshape(n, 3))
+        )
+        p_o, p_o_dot, dist = np.empty((n, 3)), np.empty((n, 3)), np.empty(n)
+        _building_points_loop(self._arrays, p, idx, v, p_o, p_o_dot, dist)
+        return p_o, p_o_dot, dist
 
     def building_distance_3d(self, p_n: ArrayLike) -> tuple[FloatArray, IntArray]:
         """3-D distance to the closest building solid, walls and roofs (0 inside).
@@ -911,14 +1809,9 @@ class UrbanMap:
             ``(distance (...), index (...))``; inf and -1 without buildings.
         """
         p, lead = _as_points(p_n)
-        if self.n_buildings == 0:
-            return np.full(lead, np.inf), np.full(lead, -1)
-        dist, _, _ = self._per_building(p[:, :2], None)
-        dh = np.where(self._inside_footprints(p[:, :2]), 0.0, dist)
-        dz = np.maximum(-p[:, 2:3] - self._pk.tops, 0.0)
-        d3 = np.hypot(dh, dz)
-        idx = np.argmin(d3, axis=1)
-        return d3[np.arange(len(p)), idx].reshape(lead), idx.reshape(lead)
+        dist, index = np.empty(len(p)), np.empty(len(p), dtype=np.int64)
+        _distance_3d_loop(self._arrays, p, dist, index)
+        return dist.reshape(lead), index.reshape(lead)
 
     def wall_clearance(self, p_n: ArrayLike) -> FloatArray:
         """Metric of PHYSICS.md §7.3: horizontal distance to the closest real wall.
@@ -934,38 +1827,31 @@ class UrbanMap:
             (...) metres.
         """
         p, lead = _as_points(p_n)
-        if self.n_buildings == 0:
-            return np.full(lead, np.inf)
-        h = -p[:, 2:3]
-        d, _, _, _ = self._closest_global(p[:, :2], None, h, 0.0)
-        inside = (self._inside_footprints(p[:, :2]) & (h < self._pk.tops)).any(axis=1)
-        return np.where(inside, -d, d).reshape(lead)
+        out = np.empty(len(p))
+        _wall_clearance_loop(self._arrays, p, out)
+        return out.reshape(lead)
 
     # ---------------------------------------------------------------- ground
     def height_above_ground(self, p_n: ArrayLike) -> FloatArray:
         """Height above the ground directly below (AGL), m, ``(..., 3) -> (...)``."""
-        p = np.asarray(p_n, dtype=np.float64)
-        if self._ground is None:
-            return -p[..., 2]
-        return -p[..., 2] - self._ground.height(p[..., :2])
+        p, lead = _as_points(p_n)
+        out = np.empty(len(p))
+        _hag_loop(self._arrays, p, out)
+        return out.reshape(lead)
 
     def ground_height(self, ne: ArrayLike) -> FloatArray:
         """Ground elevation (m, up) at horizontal points ``(..., 2) -> (...)``."""
-        ne = np.asarray(ne, dtype=np.float64)
-        if self._ground is None:
-            return np.zeros(ne.shape[:-1])
-        return self._ground.height(ne)
+        q, lead = _as_ne(ne)
+        out = np.empty(len(q))
+        _ground_height_loop(self._arrays, q, out)
+        return out.reshape(lead)
 
     def ground_normal(self, ne: ArrayLike) -> FloatArray:
         """Upward unit ground normal in NED at ``(..., 2) -> (..., 3)``."""
-        ne = np.asarray(ne, dtype=np.float64)
-        if self._ground is None:
-            out = np.zeros((*ne.shape[:-1], 3))
-            out[..., 2] = -1.0
-            return out
-        g = self._ground.gradient(ne)
-        nrm = np.concatenate([g, np.ones((*g.shape[:-1], 1))], axis=-1)
-        return -nrm / np.linalg.norm(nrm, axis=-1, keepdims=True)
+        q, lead = _as_ne(ne)
+        out = np.empty((len(q), 3))
+        _ground_normal_loop(self._arrays, q, out)
+        return out.reshape(*lead, 3)
 
     def ground(
         self, p_n: ArrayLike, v_n: ArrayLike | None = None, closest: bool = False
@@ -983,33 +1869,18 @@ class UrbanMap:
         Returns:
             ``GroundInfo``.
         """
-        p = np.asarray(p_n, dtype=np.float64)
-        v = (
-            np.zeros_like(p)
-            if v_n is None
-            else np.broadcast_to(np.asarray(v_n, dtype=np.float64), p.shape)
+        p, lead = _as_points(p_n)
+        v = _like(v_n, lead)
+        n = len(p)
+        p_g, p_g_dot, normal = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+        h_agl = np.empty(n)
+        _ground_loop(self._arrays, p, v, bool(closest), p_g, h_agl, p_g_dot, normal)
+        return GroundInfo(
+            p_g.reshape(*lead, 3),
+            h_agl.reshape(lead),
+            p_g_dot.reshape(*lead, 3),
+            normal.reshape(*lead, 3),
         )
-        ne = p[..., :2]
-        z = self.ground_height(ne)
-        p_g = np.concatenate([ne, -z[..., None]], axis=-1)
-        normal = self.ground_normal(ne)
-        if self._ground is None:
-            p_g_dot = np.concatenate([v[..., :2], np.zeros_like(v[..., 2:])], axis=-1)
-        else:
-            g = self._ground.gradient(ne)
-            zdot = np.sum(g * v[..., :2], axis=-1, keepdims=True)
-            p_g_dot = np.concatenate([v[..., :2], -zdot], axis=-1)
-            if closest:
-                q = p_g
-                for _ in range(3):
-                    nq = self.ground_normal(q[..., :2])
-                    s = np.sum((p - q) * nq, axis=-1, keepdims=True)
-                    foot = p - s * nq  # projection of p on the tangent plane at q
-                    zq = self._ground.height(foot[..., :2])
-                    q = np.concatenate([foot[..., :2], -zq[..., None]], axis=-1)
-                p_g = q
-                normal = self.ground_normal(q[..., :2])
-        return GroundInfo(p_g, -p[..., 2] - z, p_g_dot, normal)
 
     ground_point = ground
 
@@ -1044,97 +1915,24 @@ class UrbanMap:
         """
         box = DetectionBox() if box is None else box
         p, lead = _as_points(p_n)
-        xw = np.broadcast_to(np.asarray(x_w_n, dtype=np.float64), (*lead, 3))
-        xw = xw.reshape(-1, 3)
-        v = (
-            None
-            if v_n is None
-            else np.broadcast_to(np.asarray(v_n, dtype=np.float64), (*lead, 3)).reshape(
-                -1, 3
-            )
+        xw = _like(x_w_n, lead)
+        v = _like(v_n, lead)
+        n = len(p)
+        index = np.empty((n, k), dtype=np.int64)
+        p_o, p_o_dot = np.empty((n, k, 3)), np.empty((n, k, 3))
+        dist = np.empty((n, k))
+        count = np.empty(n, dtype=np.int64)
+        _detect_loop(
+            self._arrays, box.params, p, xw, v, index, p_o, p_o_dot, dist, count
         )
-        n, B = len(p), self.n_buildings
-        hit = self._box_hits(p, xw, box)  # (n, B)
-        pad_i = np.full((n, k), -1)
-        pad_p = np.repeat(p[:, None, :], k, axis=1)
-        pad_pd = np.zeros((n, k, 3))
-        if v is not None:
-            pad_pd[..., 2] = v[:, None, 2]
-        pad_d = np.full((n, k), np.inf)
-        count = hit.sum(axis=1) if B else np.zeros(n, dtype=np.int64)
-        rws = np.flatnonzero(count) if B else np.zeros(0, dtype=np.int64)
-        if len(rws):
-            # narrow phase only for aircraft that detected something
-            hr, qr = hit[rws], p[rws]
-            nr = len(rws)
-            dist, pt, pdot = self._per_building(
-                qr[:, :2], None if v is None else v[rws, :2]
-            )
-            dist = np.where(hr, dist, np.inf)
-            if B > k:
-                sel = np.argpartition(dist, k - 1, axis=1)[:, :k]
-            else:
-                sel = np.broadcast_to(np.arange(B), (nr, B))
-            ds = np.take_along_axis(dist, sel, axis=1)
-            order = np.argsort(ds, axis=1, kind="stable")
-            sel = np.take_along_axis(sel, order, axis=1)
-            ds = np.take_along_axis(ds, order, axis=1)
-            kk = sel.shape[1]
-            ok = np.isfinite(ds)
-            ri = np.arange(nr)[:, None]
-            pad_i[rws, :kk] = np.where(ok, sel, -1)
-            pad_d[rws, :kk] = ds
-            pad_p[rws, :kk, :2] = np.where(ok[..., None], pt[ri, sel], qr[:, None, :2])
-            pad_pd[rws, :kk, :2] = np.where(ok[..., None], pdot[ri, sel], 0.0)
         return BuildingDetection(
-            pad_i.reshape(*lead, k),
-            pad_p.reshape(*lead, k, 3),
-            pad_pd.reshape(*lead, k, 3),
-            pad_d.reshape(*lead, k),
-            (pad_i >= 0).reshape(*lead, k),
+            index.reshape(*lead, k),
+            p_o.reshape(*lead, k, 3),
+            p_o_dot.reshape(*lead, k, 3),
+            dist.reshape(*lead, k),
+            (index >= 0).reshape(*lead, k),
             count.reshape(lead),
         )
-
-    def _box_hits(self, p: FloatArray, xw: FloatArray, box: DetectionBox) -> BoolArray:
-        """(n, B) SAT overlap of box footprints with inflated footprints + roof rule."""
-        pk = self._pk
-        n, B = len(p), self.n_buildings
-        hits = np.zeros((n, B), dtype=bool)
-        if B == 0:
-            return hits
-        uh = xw[:, :2]
-        nu = np.linalg.norm(uh, axis=1, keepdims=True)
-        u = np.where(nu > 1e-9, uh / np.maximum(nu, 1e-12), [1.0, 0.0])  # (n, 2)
-        w = np.stack([-u[:, 1], u[:, 0]], axis=1)  # right of u (y_w, level)
-        L, W, r = box.length, box.half_width, box.inflate
-        q = p[:, :2]
-        if len(pk.poly_ids):
-            # axes of the rectangle: hull vertices projected, per-building min/max
-            rel = pk.hv[None, :, :] - q[:, None, :]  # (n, mh, 2)
-            pu = rel[..., 0] * u[:, 0:1] + rel[..., 1] * u[:, 1:2]
-            pw = rel[..., 0] * w[:, 0:1] + rel[..., 1] * w[:, 1:2]
-            st = pk.hstarts
-            sep = (
-                (np.minimum.reduceat(pu, st, axis=1) > L + r)
-                | (np.maximum.reduceat(pu, st, axis=1) < -r)
-                | (np.minimum.reduceat(pw, st, axis=1) > W + r)
-                | (np.maximum.reduceat(pw, st, axis=1) < -W - r)
-            )
-            # axes of the hulls: rectangle centre and half extent on each normal
-            c = q + 0.5 * L * u
-            cp = c @ pk.hn.T  # (n, mh)
-            ext = 0.5 * L * np.abs(u @ pk.hn.T) + W * np.abs(w @ pk.hn.T)
-            sep_h = (cp - ext > pk.hhi + r) | (cp + ext < pk.hlo - r)
-            sep |= np.logical_or.reduceat(sep_h, st, axis=1)
-            hits[:, pk.poly_ids] = ~sep
-        if len(pk.circ_ids):
-            rel = pk.cc[None] - q[:, None, :]  # (n, c, 2)
-            x = rel[..., 0] * u[:, 0:1] + rel[..., 1] * u[:, 1:2]
-            y = rel[..., 0] * w[:, 0:1] + rel[..., 1] * w[:, 1:2]
-            dx = np.maximum(np.maximum(-x, x - L), 0.0)
-            dy = np.maximum(np.abs(y) - W, 0.0)
-            hits[:, pk.circ_ids] = dx * dx + dy * dy <= (pk.cr + r) ** 2
-        return hits & (pk.tops > -p[:, 2:3] - box.roof_margin)
 
     @staticmethod
     def detect_uavs(
@@ -1169,54 +1967,47 @@ class UrbanMap:
         """
         box = DetectionBox() if box is None else box
         p = np.asarray(p_n, dtype=np.float64)
-        v = np.broadcast_to(np.asarray(v_n, dtype=np.float64), p.shape)
         n = p.shape[-2]
-        alive = (
-            np.ones(p.shape[:-1], dtype=bool)
-            if alive is None
-            else np.broadcast_to(np.asarray(alive, dtype=bool), p.shape[:-1])
+        lead = p.shape[:-1]
+        env = (-1, n)
+
+        def env3(a: ArrayLike) -> FloatArray:
+            b = np.broadcast_to(np.asarray(a, dtype=np.float64), p.shape)
+            return _c(b.reshape(*env, 3))
+
+        pe, ve, xw = env3(p), env3(v_n), env3(x_w_n)
+        yw = np.zeros_like(pe) if y_w_n is None else env3(y_w_n)
+        al = _alive(alive, lead).reshape(env)
+        E = len(pe)
+        p_o, p_o_dot = np.empty((E, n, n, 3)), np.empty((E, n, n, 3))
+        d, dc = np.empty((E, n, n)), np.empty((E, n, n))
+        ib, ok = np.empty((E, n, n), dtype=np.bool_), np.empty((E, n, n), np.bool_)
+        _detect_uavs_loop(
+            pe,
+            ve,
+            xw,
+            yw,
+            y_w_n is not None,
+            al,
+            box.params,
+            float(r_uav),
+            float(proximity),
+            p_o,
+            p_o_dot,
+            d,
+            dc,
+            ib,
+            ok,
         )
-        xw = np.broadcast_to(np.asarray(x_w_n, dtype=np.float64), p.shape)
-        x0, x1, x2 = xw[..., 0], xw[..., 1], xw[..., 2]
-        nx = np.maximum(np.sqrt((x0 * x0 + x1 * x1) + x2 * x2), 1e-12)
-        x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
-        xw = np.empty(p.shape)
-        xw[..., 0], xw[..., 1], xw[..., 2] = x0, x1, x2
-        if y_w_n is None:
-            ny = np.sqrt(x1 * x1 + x0 * x0)  # |(-x1, x0, 0)|
-            ok = ny > 1e-9
-            sy = np.maximum(ny, 1e-12)
-            y0 = np.where(ok, -x1 / sy, 0.0)
-            y1 = np.where(ok, x0 / sy, 1.0)
-            y2 = np.zeros_like(y0)
-        else:
-            yw = np.broadcast_to(np.asarray(y_w_n, dtype=np.float64), p.shape)
-            yw = yw - np.sum(yw * xw, -1, keepdims=True) * xw
-            yw = yw / np.maximum(np.linalg.norm(yw, axis=-1, keepdims=True), 1e-12)
-            y0, y1, y2 = yw[..., 0], yw[..., 1], yw[..., 2]
-        yw = np.empty(p.shape)
-        yw[..., 0], yw[..., 1], yw[..., 2] = y0, y1, y2
-        zw = np.empty(p.shape)  # np.cross(xw, yw)
-        zw[..., 0] = x1 * y2 - x2 * y1
-        zw[..., 1] = x2 * y0 - x0 * y2
-        zw[..., 2] = x0 * y1 - x1 * y0
-        rel = p[..., None, :, :] - p[..., :, None, :]  # (..., n, n, 3) other - self
-        dc = np.sqrt(np.einsum("...k,...k->...", rel, rel))
-        eye = np.eye(n, dtype=bool)
-        dc = np.where(eye, np.inf, dc)
-        x = np.einsum("...ijk,...ik->...ij", rel, xw)
-        y = np.einsum("...ijk,...ik->...ij", rel, yw)
-        z = np.einsum("...ijk,...ik->...ij", rel, zw)
-        dx = np.maximum(np.maximum(-x, x - box.length), 0.0)
-        dy = np.maximum(np.abs(y) - box.half_width, 0.0)
-        dz = np.maximum(np.abs(z) - box.half_height, 0.0)
-        in_box = (dx * dx + dy * dy + dz * dz <= r_uav * r_uav) & ~eye
-        pair_alive = alive[..., :, None] & alive[..., None, :] & ~eye
-        valid = (in_box | (dc < proximity)) & pair_alive
-        dsafe = np.where(np.isfinite(dc), np.maximum(dc, 1e-9), 1.0)
-        p_o = p[..., None, :, :] - (r_uav / dsafe)[..., None] * rel
-        p_o_dot = np.broadcast_to(v[..., None, :, :], rel.shape).copy()
-        return UavDetection(p_o, p_o_dot, dc - r_uav, dc, in_box & pair_alive, valid)
+        pair = (*lead, n)
+        return UavDetection(
+            p_o.reshape(*pair, 3),
+            p_o_dot.reshape(*pair, 3),
+            d.reshape(pair),
+            dc.reshape(pair),
+            ib.reshape(pair),
+            ok.reshape(pair),
+        )
 
     @staticmethod
     def min_uav_distance(p_n: ArrayLike, alive: ArrayLike | None = None) -> FloatArray:
@@ -1231,15 +2022,12 @@ class UrbanMap:
         """
         p = np.asarray(p_n, dtype=np.float64)
         n = p.shape[-2]
-        alive = (
-            np.ones(p.shape[:-1], dtype=bool)
-            if alive is None
-            else np.broadcast_to(np.asarray(alive, dtype=bool), p.shape[:-1])
-        )
-        rel = p[..., None, :, :] - p[..., :, None, :]
-        d2 = np.einsum("...k,...k->...", rel, rel)
-        ok = alive[..., :, None] & alive[..., None, :] & ~np.eye(n, dtype=bool)
-        return np.sqrt(np.where(ok, d2, np.inf).min(axis=-1))
+        lead = p.shape[:-1]
+        pe = _c(p.reshape(-1, n, 3))
+        al = _alive(alive, lead).reshape(-1, n)
+        out = np.empty((len(pe), n))
+        _min_uav_loop(pe, al, out)
+        return out.reshape(lead)
 
     # ---------------------------------------------------------------- collisions
     def collisions(
@@ -1275,171 +2063,29 @@ class UrbanMap:
         if p1.shape[-1:] != (3,):
             raise ValueError(f"p_n has shape {p1.shape}, expected (..., 3)")
         lead = p1.shape[:-1]
-        alive = (
-            np.ones(lead, dtype=bool)
-            if alive is None
-            else np.broadcast_to(np.asarray(alive, dtype=bool), lead)
+        U = lead[-1] if lead else 1
+        env = (-1, U)
+        a0, a1 = _c(p0.reshape(*env, 3)), _c(p1.reshape(*env, 3))
+        al = _alive(alive, lead).reshape(env)
+        E = len(a0)
+        kind = np.empty((E, U), dtype=np.int8)
+        other = np.empty((E, U), dtype=np.int64)
+        t, hit = np.empty((E, U)), np.empty((E, U, 3))
+        _collisions_loop(
+            self._arrays,
+            a0,
+            a1,
+            al,
+            2.0 * float(r_uav_collision),
+            bool(uavs and p1.ndim >= 2),
+            kind,
+            other,
+            t,
+            hit,
         )
-        a0, a1 = p0.reshape(-1, 3), p1.reshape(-1, 3)
-        # ground
-        g0 = self.height_above_ground(a0)
-        g1 = self.height_above_ground(a1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tg = np.where(g0 > 0, g0 / (g0 - g1), 0.0)
-        tg = np.where(g1 <= 0, np.clip(tg, 0.0, 1.0), np.inf)
-        # buildings
-        tb, ib = self._swept_buildings(a0, a1)
-        # uavs (pairwise over the last aircraft axis)
-        if uavs and p1.ndim >= 2:
-            tu, iu = _swept_uavs(p0, p1, alive, 2.0 * r_uav_collision)
-            tu, iu = tu.reshape(-1), iu.reshape(-1)
-        else:
-            tu, iu = np.full(len(a1), np.inf), np.full(len(a1), -1)
-        ts = np.stack([np.full_like(tg, np.inf), tg, tb, tu], axis=1)
-        kind = np.argmin(ts, axis=1)
-        t = ts[np.arange(len(ts)), kind]
-        kind = np.where(np.isfinite(t) & alive.reshape(-1), kind, COLLISION_NONE)
-        other = np.where(
-            kind == COLLISION_BUILDING, ib, np.where(kind == COLLISION_UAV, iu, -1)
-        )
-        t = np.where(kind == COLLISION_NONE, np.inf, t)
-        tt = np.where(np.isfinite(t), t, 1.0)[:, None]
-        hit = a0 + tt * (a1 - a0)
         return Collision(
-            kind.astype(np.int8).reshape(lead),
+            kind.reshape(lead),
             other.reshape(lead),
             t.reshape(lead),
             hit.reshape(*lead, 3),
         )
-
-    def _swept_buildings(self, a0: FloatArray, a1: FloatArray):
-        """Earliest entry time (n,) and building index (n,) of point segments.
-
-        Broad phase: only aircraft whose segment passes within a building's bounding
-        circle (about the footprint centroid) go through the exact tests.
-        """
-        pk = self._pk
-        n = len(a0)
-        best_t = np.full(n, np.inf)
-        best_i = np.full(n, -1)
-        if self.n_buildings == 0:
-            return best_t, best_i
-        q0 = a0[:, :2]
-        s = a1[:, :2] - q0
-        wN = pk.centroid[:, 0] - q0[:, 0:1]  # (n, B)
-        wE = pk.centroid[:, 1] - q0[:, 1:2]
-        ss = np.maximum(s[:, 0:1] ** 2 + s[:, 1:2] ** 2, _EPS)
-        t = np.clip((wN * s[:, 0:1] + wE * s[:, 1:2]) / ss, 0.0, 1.0)
-        dN, dE = wN - t * s[:, 0:1], wE - t * s[:, 1:2]
-        near = dN * dN + dE * dE <= (pk.bound_r + 1e-6) ** 2
-        near &= np.minimum(-a0[:, 2:3], -a1[:, 2:3]) < pk.tops
-        rows = np.flatnonzero(near.any(axis=1))
-        if len(rows):
-            best_t[rows], best_i[rows] = self._swept_exact(a0[rows], a1[rows])
-        return best_t, best_i
-
-    def _swept_exact(self, a0: FloatArray, a1: FloatArray):
-        """Exact swept tests against every building (no broad phase)."""
-        pk = self._pk
-        n = len(a0)
-        q0, q1 = a0[:, :2], a1[:, :2]
-        h0, h1 = -a0[:, 2], -a1[:, 2]
-        s = q1 - q0
-        tops = pk.tops
-        cands_t, cands_i = [], []
-        # descents through a roof: t at which h crosses the roof, horizontal point there
-        dh = h0 - h1
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tr = (h0[:, None] - tops) / dh[:, None]  # (n, B)
-        through = (h0[:, None] >= tops) & (h1[:, None] < tops)
-        tr = np.where(through, tr, np.nan)
-        if len(pk.poly_ids):
-            # wall crossings: q0 + t s = a + u d
-            wN = pk.ea[:, 0] - q0[:, 0:1]
-            wE = pk.ea[:, 1] - q0[:, 1:2]
-            den = s[:, 0:1] * pk.ed[:, 1] - s[:, 1:2] * pk.ed[:, 0]
-            ok = np.abs(den) > 1e-12
-            dsafe = np.where(ok, den, 1.0)
-            t = (wN * pk.ed[:, 1] - wE * pk.ed[:, 0]) / dsafe
-            u = (wN * s[:, 1:2] - wE * s[:, 0:1]) / dsafe
-            hit = ok & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
-            hit &= (h0[:, None] + t * (h1 - h0)[:, None]) < tops[pk.eowner]
-            tw = np.where(hit, t, np.inf)
-            e = np.argmin(tw, axis=1)
-            cands_t.append(tw[np.arange(n), e])
-            cands_i.append(pk.eowner[e])
-            # roof entries and end points inside
-            trp = tr[:, pk.eowner]  # (n, m)
-            trs = np.where(np.isnan(trp), 0.0, trp)
-            qrN = q0[:, 0:1] + trs * s[:, 0:1]
-            qrE = q0[:, 1:2] + trs * s[:, 1:2]
-            in_roof = self._crossing_parity(qrN, qrE) & ~np.isnan(tr[:, pk.poly_ids])
-            cands_t.append(np.where(in_roof, tr[:, pk.poly_ids], np.inf).min(axis=1))
-            cands_i.append(
-                pk.poly_ids[
-                    np.argmin(np.where(in_roof, tr[:, pk.poly_ids], np.inf), axis=1)
-                ]
-            )
-            in_end = self._crossing_parity(q1[:, 0:1], q1[:, 1:2]) & (
-                h1[:, None] < tops[pk.poly_ids]
-            )
-            cands_t.append(np.where(in_end.any(axis=1), 1.0, np.inf))
-            cands_i.append(pk.poly_ids[np.argmax(in_end, axis=1)])
-        if len(pk.circ_ids):
-            c, R = pk.cc, pk.cr
-            top_c = tops[pk.circ_ids]
-            wv = q0[:, None, :] - c  # (n, c, 2)
-            A = np.sum(s * s, axis=1)[:, None]
-            Bq = 2.0 * np.sum(wv * s[:, None, :], axis=-1)
-            C = np.sum(wv * wv, axis=-1) - R**2
-            disc = Bq * Bq - 4 * A * C
-            sq = np.sqrt(np.maximum(disc, 0.0))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t1 = np.where(A > 1e-12, (-Bq - sq) / (2 * A), np.inf)
-            t1 = np.where(C <= 0, 0.0, t1)  # starts inside the footprint
-            ok = (disc >= 0) & (t1 >= 0) & (t1 <= 1)
-            ok &= (h0[:, None] + t1 * (h1 - h0)[:, None]) < top_c
-            tw = np.where(ok, t1, np.inf)
-            trc = tr[:, pk.circ_ids]
-            trs = np.where(np.isnan(trc), 0.0, trc)
-            qr = q0[:, None, :] + trs[..., None] * s[:, None, :]
-            in_roof = ~np.isnan(trc) & (np.sum((qr - c) ** 2, axis=-1) <= R**2)
-            tw = np.minimum(tw, np.where(in_roof, trc, np.inf))
-            in_end = (np.sum((q1[:, None, :] - c) ** 2, axis=-1) < R**2) & (
-                h1[:, None] < top_c
-            )
-            tw = np.minimum(tw, np.where(in_end, 1.0, np.inf))
-            j = np.argmin(tw, axis=1)
-            cands_t.append(tw[np.arange(n), j])
-            cands_i.append(pk.circ_ids[j])
-        ct = np.stack(cands_t, axis=1)
-        ci = np.stack(cands_i, axis=1)
-        k = np.argmin(ct, axis=1)
-        best_t = ct[np.arange(n), k]
-        best_i = np.where(np.isfinite(best_t), ci[np.arange(n), k], -1)
-        return best_t, best_i
-
-
-def _swept_uavs(p0: FloatArray, p1: FloatArray, alive: BoolArray, dmin: float):
-    """Earliest time (..., n) within [0, 1] when a centre distance drops below dmin."""
-    n = p0.shape[-2]
-    r0 = p0[..., :, None, :] - p0[..., None, :, :]  # (..., n, n, 3) [self, other]
-    dr = (p1[..., :, None, :] - p1[..., None, :, :]) - r0
-    A = np.einsum("...k,...k->...", dr, dr)
-    Bq = 2.0 * np.einsum("...k,...k->...", r0, dr)
-    C = np.einsum("...k,...k->...", r0, r0) - dmin * dmin
-    # closest approach within the step: quick exit when no pair comes close
-    ts = np.clip(-0.5 * Bq / np.where(A > 0, A, 1.0), 0.0, 1.0)
-    if not np.any(A * ts * ts + Bq * ts + C < 0):
-        return np.full(p0.shape[:-1], np.inf), np.full(p0.shape[:-1], -1)
-    disc = Bq * Bq - 4 * A * C
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1 = (-Bq - np.sqrt(np.maximum(disc, 0.0))) / (2 * np.where(A > 0, A, 1.0))
-    t1 = np.where((A > 0) & (disc >= 0), t1, np.inf)
-    t1 = np.where(C < 0, 0.0, t1)
-    ok = (t1 >= 0) & (t1 <= 1)
-    ok &= alive[..., :, None] & alive[..., None, :] & ~np.eye(n, dtype=bool)
-    t = np.where(ok, t1, np.inf)
-    j = np.argmin(t, axis=-1)
-    tj = np.take_along_axis(t, j[..., None], axis=-1)[..., 0]
-    return tj, np.where(np.isfinite(tj), j, -1)
