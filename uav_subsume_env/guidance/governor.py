@@ -125,21 +125,11 @@ class GovernorKernelState(NamedTuple):
         """The state of a new governor: everything starts on the first call."""
         z = np.zeros
         return cls(
-            z(n),
-            z(n),
-            z(n),
-            z(n),
-            z((n, 1)),
-            z((n, 1)),
-            z(n, bool),
-            z((n, 3)),
-            z((n, 3)),
-            np.ones(n, bool),
-            z((n, 4)),
-            np.ones(n, bool),
-            z((n, 3, 3)),
-            z((n, 3, 3)),
-        )
+            chi=z(n), gamma=z(n), turn=z(n), mu_cmd=z(n), mu_x=z((n, 1)),
+            mu_x_dot=z((n, 1)), mu_init=z(n, bool), w_x=z((n, 3)), w_x_dot=z((n, 3)),
+            w_init=np.ones(n, bool), q_prev=z((n, 4)), init=np.ones(n, bool),
+            work_R=z((n, 3, 3)), work_v=z((n, 3, 3)),
+        )  # fmt: skip
 
 
 @njit(cache=True)

@@ -281,23 +281,14 @@ class GuidanceKernelOut(NamedTuple):
     @classmethod
     def empty(cls, n: int, L: int) -> GuidanceKernelOut:
         """Output arrays for n aircraft and L layers."""
+        z = np.zeros
         return cls(
-            np.zeros((n, 4)),
-            np.zeros((n, 3)),
-            np.zeros((n, 3)),
-            np.zeros(n),
-            np.zeros((n, L), bool),
-            np.zeros((n, L, 4)),
-            np.zeros((n, L, 3)),
-            np.zeros((n, L, 4)),
-            np.zeros((n, L, 3)),
-            np.zeros(n, bool),
-            np.zeros(n, np.int64),
-            np.zeros((n, 3)),
-            np.zeros(n, np.int64),
-            np.zeros(n, bool),
-            np.zeros(n),
-        )
+            q_nd=z((n, 4)), w_nd_d=z((n, 3)), w_nd_d_dot=z((n, 3)), Vd=z(n),
+            activity=z((n, L), bool), q_layers=z((n, L, 4)), w_layers=z((n, L, 3)),
+            q_frames=z((n, L, 4)), w_frames=z((n, L, 3)), arrived=z(n, bool),
+            wp_index=z(n, np.int64), p_wp_n=z((n, 3)), collision_id=z(n, np.int64),
+            collision_is_uav=z(n, bool), collision_sign=z(n),
+        )  # fmt: skip
 
 
 class ComposeResult(NamedTuple):

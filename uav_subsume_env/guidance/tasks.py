@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import functools
 import math
+import typing
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -404,12 +405,11 @@ def _scalar(value: object, kind: type) -> float | bool:
 
 @functools.lru_cache(maxsize=64)
 def _guidance_params(cfg: GuidanceConfig) -> GuidanceParams:
-    kinds = GuidanceParams.__annotations__
+    kinds = typing.get_type_hints(GuidanceParams)
     vals = {}
     for name in GuidanceParams._fields:
-        kind = bool if kinds[name] in ("bool", bool) else float
         raw = _PARAM_FLAGS[name](cfg) if name in _PARAM_FLAGS else getattr(cfg, name)
-        vals[name] = _scalar(raw, kind)
+        vals[name] = _scalar(raw, kinds[name])
     return GuidanceParams(**vals)
 
 
