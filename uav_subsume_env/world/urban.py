@@ -95,6 +95,7 @@ COLLISION_UAV = 3
 
 _EPS = 1e-12
 _GRID_PAD = 1e-3  # m: building boxes and query regions are padded by this in the grid
+_INLINE = "always"  # kernels are inlined into their callers (Numba IR); see below
 
 
 def _frozen(a: ArrayLike, dtype: type = np.float64) -> NDArray:
@@ -681,16 +682,17 @@ def _pack(buildings: Sequence[Building], ground: HeightField | None) -> MapArray
 # Per aircraft: p_n, v_n are (3,) views (NED m, m/s); outputs are written into the
 # arrays passed last; scalars are returned. Nothing is allocated.
 #
-# Every kernel is ``inline="always"`` (inlined into its caller at Numba IR level). A
-# non-inlined call passes the two dozen arrays of ``MapArrays`` (7 words each), and
-# Numba's reference-count pruning leaves the incref/decref pairs around it: about
-# 300 ns per call, more than the query itself. The compiled loops below are
-# ``_nrt=False`` (no reference counting at all; they allocate nothing), which the
-# pruning also needs once the kernels write into views: with it, ``detect`` on the
-# paper map went from 0.70 to 0.13 us per aircraft, ``collisions`` from 0.57 to 0.13.
+# Every kernel is ``inline="always"`` (``_INLINE``: inlined into its caller at Numba
+# IR level). A non-inlined call passes the two dozen arrays of ``MapArrays`` (7 words
+# each), and Numba's reference-count pruning leaves the incref/decref pairs around it:
+# about 300 ns per call, more than the query itself, and far more under ``prange``
+# where the threads contend for the same reference counts. The compiled loops below are
+# ``_nrt=False`` (no reference counting at all; they allocate nothing): with it on, the
+# pruning also fails once the inlined kernels write into views. That took ``detect``
+# on the paper map from 0.70 to 0.13 us per aircraft, ``collisions`` from 0.57 to 0.13.
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def _hf_cell(origin, spacing, z, N, E):
     """Bilinear cell of (N, E): node (i, j), fractions (fa, fb), unclipped (uN, uE)."""
     nN, nE = z.shape
@@ -703,7 +705,7 @@ def _hf_cell(origin, spacing, z, N, E):
     return i, j, cN - i, cE - j, uN, uE
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def hf_height_k(origin, spacing, z, N, E):
     """Height-field elevation (m, up) at (N, E), bilinear between the nodes."""
     i, j, fa, fb, _, _ = _hf_cell(origin, spacing, z, N, E)
@@ -715,7 +717,7 @@ def hf_height_k(origin, spacing, z, N, E):
     )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def hf_gradient_k(origin, spacing, z, N, E):
     """Elevation gradient (dz/dN, dz/dE) at (N, E); zero along an axis outside it."""
     i, j, fa, fb, uN, uE = _hf_cell(origin, spacing, z, N, E)
@@ -727,7 +729,7 @@ def hf_gradient_k(origin, spacing, z, N, E):
     return gN, gE
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def ground_height_k(m, N, E):
     """Ground elevation (m, up) at (N, E): 0 on flat ground."""
     if not m.has_ground:
@@ -735,7 +737,7 @@ def ground_height_k(m, N, E):
     return hf_height_k(m.g_origin, m.g_spacing, m.g_elevation, N, E)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def ground_gradient_k(m, N, E):
     """Ground gradient (dz/dN, dz/dE) at (N, E)."""
     if not m.has_ground:
@@ -743,7 +745,7 @@ def ground_gradient_k(m, N, E):
     return hf_gradient_k(m.g_origin, m.g_spacing, m.g_elevation, N, E)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def ground_normal_k(m, N, E, normal_n):
     """Upward unit ground normal in NED at (N, E) into ``normal_n`` (3,)."""
     if not m.has_ground:
@@ -758,7 +760,7 @@ def ground_normal_k(m, N, E, normal_n):
     normal_n[2] = -1.0 / nrm
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def height_above_ground_k(m, p_n):
     """AGL (m) above the ground directly below ``p_n``: h - z(N, E)."""
     if not m.has_ground:
@@ -766,7 +768,7 @@ def height_above_ground_k(m, p_n):
     return -p_n[2] - ground_height_k(m, p_n[0], p_n[1])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def ground_k(m, p_n, v_n, closest, p_g_n, p_g_dot_n, normal_n):
     """Ground point, its velocity and the normal (PHYSICS.md §6.6); returns the AGL.
 
@@ -813,7 +815,7 @@ def ground_k(m, p_n, v_n, closest, p_g_n, p_g_dot_n, normal_n):
 # --------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def _cell_range(m, N_lo, E_lo, N_hi, E_hi):
     """Grid cells [i0, i1] x [j0, j1] overlapped by a (padded) box; ok False if none."""
     g = m.grid_cell
@@ -830,13 +832,13 @@ def _cell_range(m, N_lo, E_lo, N_hi, E_hi):
     return i0, i1, j0, j1, True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def _first_visit(m, b, ci, cj, i0, j0):
     """True in exactly one of the query's cells that building b covers."""
     return ci == max(i0, m.b_cells[b, 0]) and cj == max(j0, m.b_cells[b, 1])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def _in_footprint(m, b, qN, qE):
     """Horizontal point inside footprint b (crossing number, ray toward +E)."""
     if m.is_circle[b]:
@@ -852,7 +854,7 @@ def _in_footprint(m, b, qN, qE):
     return inside
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def inside_building_k(m, p_n):
     """Whether ``p_n`` is inside a building: in a footprint and below its roof."""
     qN, qE, h = p_n[0], p_n[1], -p_n[2]
@@ -871,7 +873,7 @@ def inside_building_k(m, p_n):
     return False
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def _edge_point(m, e, qN, qE):
     """Clamped parameter t and squared distance from (qN, qE) to edge e."""
     dN = qN - m.ea[e, 0]
@@ -883,7 +885,7 @@ def _edge_point(m, e, qN, qE):
     return t, rN * rN + rE * rE
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def _edge_slide(m, e, t, vN, vE):
     """Wall point on edge e at t and its sliding velocity (§6.3): (pN, pE, pdN, pdE).
 
@@ -895,7 +897,7 @@ def _edge_slide(m, e, t, vN, vE):
     return m.ea[e, 0] + t * m.ed[e, 0], m.ea[e, 1] + t * m.ed[e, 1], vt * uN, vt * uE
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def _circle_slide(m, b, qN, qE, vN, vE):
     """Closest point of circle b and its velocity (R/d)(I - r r^T) v_h (§6.3).
 
@@ -916,7 +918,7 @@ def _circle_slide(m, b, qN, qE, vN, vE):
     return cN + R * hN, cE + R * hE, k * (vN - vr * hN), k * (vE - vr * hE), d
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def _building_point(m, b, qN, qE, vN, vE):
     """Closest wall point of building b: (distance, pN, pE, pdN, pdE), horizontal."""
     if m.is_circle[b]:
@@ -932,7 +934,7 @@ def _building_point(m, b, qN, qE, vN, vE):
     return math.sqrt(best), pN, pE, pdN, pdE
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def _bbox_d2(m, b, qN, qE):
     """Squared horizontal distance from (qN, qE) to the bounding box of building b."""
     dN = max(m.bbox[b, 0] - qN, qN - m.bbox[b, 2], 0.0)
@@ -940,7 +942,7 @@ def _bbox_d2(m, b, qN, qE):
     return dN * dN + dE * dE
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def _nearest_wall(m, qN, qE, h_min):
     """Closest wall over the buildings whose roof is above ``h_min``.
 
@@ -971,7 +973,7 @@ def _nearest_wall(m, qN, qE, h_min):
     return best, bb, be, bt
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def closest_building_k(m, p_n, v_n, roof_margin, p_o_n, p_o_dot_n):
     """Closest point on any building wall at the aircraft's altitude (Remark 2).
 
@@ -1003,7 +1005,7 @@ def closest_building_k(m, p_n, v_n, roof_margin, p_o_n, p_o_dot_n):
     return d, b
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def building_point_k(m, b, p_n, v_n, p_o_n, p_o_dot_n):
     """Closest wall point of the one building ``b`` (the latched obstacle).
 
@@ -1020,7 +1022,7 @@ def building_point_k(m, b, p_n, v_n, p_o_n, p_o_dot_n):
     return d
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def building_distance_3d_k(m, p_n):
     """3-D distance to the closest building solid (walls and roofs, 0 inside).
 
@@ -1047,7 +1049,7 @@ def building_distance_3d_k(m, p_n):
     return best, bb
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def wall_clearance_k(m, p_n):
     """PHYSICS.md §7.3: horizontal distance to the closest wall rising above ``p_n``.
 
@@ -1065,7 +1067,7 @@ def wall_clearance_k(m, p_n):
 # --------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def _hull_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
     """Separating-axis test of the box footprint against hull b inflated by r.
 
@@ -1093,7 +1095,7 @@ def _hull_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def _circle_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
     """Exact test: circle b inflated by r meets the box footprint."""
     rN = m.circle[b, 0] - qN
@@ -1105,7 +1107,7 @@ def _circle_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
     return dx * dx + dy * dy <= (m.circle[b, 2] + r) * (m.circle[b, 2] + r)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def detect_k(m, box, p_n, x_w_n, v_n, index, p_o_n, p_o_dot_n, distance):
     """Buildings in the detection box of one aircraft (§6.4), the K closest first.
 
@@ -1204,7 +1206,7 @@ def detect_k(m, box, p_n, x_w_n, v_n, index, p_o_n, p_o_dot_n, distance):
 # --------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def detect_uavs_k(
     p_n,
     v_n,
@@ -1287,7 +1289,7 @@ def detect_uavs_k(
         centre_distance[j] = dc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def min_uav_distance_k(p_n, alive, i):
     """Centre distance (m) from aircraft i to the closest other alive one of its env.
 
@@ -1311,7 +1313,7 @@ def min_uav_distance_k(p_n, alive, i):
 # --------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def swept_ground_k(m, p0_n, p1_n):
     """Fraction of the substep p0 -> p1 at which the AGL reaches 0 (inf if it doesn't).
 
@@ -1325,13 +1327,13 @@ def swept_ground_k(m, p0_n, p1_n):
     return min(max(t, 0.0), 1.0)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def _earlier(t, c, b, bt, bc, bb):
     """(t, category, building) before (bt, bc, bb), lexicographically."""
     return t < bt or (t == bt and (c < bc or (c == bc and b < bb)))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def swept_buildings_k(m, p0_n, p1_n):
     """First building entry of the point segment p0 -> p1: ``(t, index)``.
 
@@ -1426,7 +1428,7 @@ def swept_buildings_k(m, p0_n, p1_n):
     return bt, bb
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def swept_uav_k(p0_n, p1_n, alive, i, dmin):
     """First time in [0, 1] at which aircraft i comes closer than dmin to another.
 
@@ -1461,7 +1463,7 @@ def swept_uav_k(p0_n, p1_n, alive, i, dmin):
     return bt, bj
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_INLINE)
 def collisions_k(m, p0_n, p1_n, alive, dmin, uavs, kind, other, t, p_hit_n):
     """First collision of each aircraft of one env within a substep.
 
