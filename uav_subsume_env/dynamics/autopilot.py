@@ -313,7 +313,7 @@ def autopilot_state(n: int, delta_t: float = 0.5) -> AutopilotState:
 # --- the per-aircraft law -------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def autopilot_step_k(
     ap, st, i, x, wind_n, q_nd, w_nd_d, w_nd_d_dot, Vd, Vd_dot, dt, delta
 ):
@@ -373,21 +373,28 @@ def autopilot_step_k(
     for j in range(3):
         w_err[j] = w_nw_w[j] - w_nd_w[j]
     s[0], s[1], s[2] = w_err[0] + a_1, w_err[1] + a_2, w_err[2] + a_3
-    # w_dot_w = w_nd_w_dot - w~ x w_nd_w - lam sigma eps~_dot - K s, with
-    # lam sigma eps~_dot = 0.5 (a_0 w~ + a_eps x w~), a = lam sigma q_dw
-    a_eps = (a_1, a_2, a_3)
+    # w_dot_cmd_w = w_nd_w_dot - w~ x w_nd_w - lam sigma eps~_dot - K s, with
+    # lam sigma eps~_dot = 0.5 (a_0 w~ + a_eps x w~) and a = lam sigma q_dw
     w_dot = st.w_dot_cmd_b[i]  # w_dot_cmd_w first, rotated into b below
-    for j in range(3):
-        j1, j2 = (j + 1) % 3, (j + 2) % 3
-        w_dot[j] = (
-            w_nd_w_dot[j]
-            - w_err[j1] * w_nd_w[j2]
-            + w_err[j2] * w_nd_w[j1]
-            - 0.5 * (a_0 * w_err[j])
-            - 0.5 * (a_eps[j1] * w_err[j2])
-            + 0.5 * (a_eps[j2] * w_err[j1])
-            - ap.K[j] * s[j]
-        )
+    K_x, K_y, K_z = ap.K
+    w_dot[0] = (
+        w_nd_w_dot[0]
+        - (w_err[1] * w_nd_w[2] - w_err[2] * w_nd_w[1])
+        - 0.5 * (a_0 * w_err[0] + (a_2 * w_err[2] - a_3 * w_err[1]))
+        - K_x * s[0]
+    )
+    w_dot[1] = (
+        w_nd_w_dot[1]
+        - (w_err[2] * w_nd_w[0] - w_err[0] * w_nd_w[2])
+        - 0.5 * (a_0 * w_err[1] + (a_3 * w_err[0] - a_1 * w_err[2]))
+        - K_y * s[1]
+    )
+    w_dot[2] = (
+        w_nd_w_dot[2]
+        - (w_err[0] * w_nd_w[1] - w_err[1] * w_nd_w[0])
+        - 0.5 * (a_0 * w_err[2] + (a_1 * w_err[1] - a_2 * w_err[0]))
+        - K_z * s[2]
+    )
     if ap.k_s > 0.0:  # boundary-layer robust term -k_s sat(s / phi)
         for j in range(3):
             w_dot[j] -= ap.k_s * min(max(s[j] / ap.phi, -1.0), 1.0)
@@ -447,17 +454,17 @@ def autopilot_step_k(
     st.Va[i] = ct.Va
     st.Va_err[i] = Va_err
     st.T_req[i] = T_req
-    raw = (de_raw, da_raw, dr_raw)
     for j in range(4):
         st.delta_prev[i, j] = delta[j]
-    for j in range(3):
-        st.delta_cmd[i, j] = raw[j]
-        st.saturated[i, j] = raw[j] != delta[j]
+    st.delta_cmd[i, 0], st.delta_cmd[i, 1], st.delta_cmd[i, 2] = de_raw, da_raw, dr_raw
+    st.saturated[i, 0] = de_raw != de
+    st.saturated[i, 1] = da_raw != da
+    st.saturated[i, 2] = dr_raw != dr
     st.delta_cmd[i, 3] = dt_cmd
     st.saturated[i, 3] = sat != 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def _wind_frame_rate(ap, st, i, x, ct):
     """``w_bw_w = [-alpha_dot sin(beta), -alpha_dot cos(beta), beta_dot]`` (§1.3).
 
@@ -480,7 +487,7 @@ def _wind_frame_rate(ap, st, i, x, ct):
     return -alpha_dot * math.sin(beta), -alpha_dot * math.cos(beta), beta_dot
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _autopilot_loop(ap, st, x, wind_n, q_nd, w_nd_d, w_nd_d_dot, Vd, Vd_dot, dt, delta):
     for i in range(x.shape[0]):
         autopilot_step_k(
