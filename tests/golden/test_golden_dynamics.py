@@ -214,3 +214,21 @@ def test_runs_as_plain_python_without_jit(tmp_path):
                 np.testing.assert_allclose(
                     r[key], old, rtol=1e-9, atol=1e-9, err_msg=key
                 )
+
+
+def test_autopilot_pickles_mid_run(g):
+    """A pickled autopilot continues exactly like the original."""
+    import pickle
+
+    from uav_subsume_env.dynamics.autopilot import Autopilot
+
+    n = 20
+    ap = Autopilot(AF["B"], n, rec.gain_sets()[0])
+    inputs = [rec.autopilot_inputs(g, k, 0, n) for k in range(6)]
+    for k in range(3):
+        ap(*inputs[k][:6], rec.DT, inputs[k][6])
+    twin = pickle.loads(pickle.dumps(ap))
+    for k in range(3, 6):
+        a = ap(*inputs[k][:6], rec.DT, inputs[k][6])
+        b = twin(*inputs[k][:6], rec.DT, inputs[k][6])
+        assert np.array_equal(a, b)

@@ -268,46 +268,43 @@ class AutopilotState(NamedTuple):
 def autopilot_state(n: int, delta_t: float = 0.5) -> AutopilotState:
     """A fresh :class:`AutopilotState` for n aircraft (as after ``reset``)."""
 
-    def z1():
-        return np.zeros(n)
+    def zeros(*tail: int, dtype=np.float64):
+        return np.zeros((n, *tail), dtype=dtype)
 
-    def z3():
-        return np.zeros((n, 3))
-
-    def z4():
-        return np.zeros((n, 4))
-
-    delta_prev = z4()
-    delta_prev[:, 3] = delta_t
-    delta_cmd = z4()
-    delta_cmd[:, 3] = delta_t
-    return AutopilotState(
-        sigma=np.ones(n),
-        fresh=np.ones(n, dtype=np.bool_),
-        I_V=z1(),
-        delta_t_prev=np.full(n, float(delta_t)),
-        delta_prev=delta_prev,
-        sat=z1(),
-        eta=np.ones(n),
-        e_q=z4(),
-        Va=z1(),
-        Va_err=z1(),
-        T_req=z1(),
-        s=z3(),
-        w_dw_w=z3(),
-        w_dot_cmd_b=z3(),
-        tau_cmd=z3(),
-        delta_cmd=delta_cmd,
-        saturated=np.zeros((n, 4), dtype=np.bool_),
-        vr_b=z3(),
-        q_bw=z4(),
-        q_nw=z4(),
-        w_nw_w=z3(),
-        w_nd_w=z3(),
-        w_nd_w_dot=z3(),
-        f_b=z3(),
-        tau_b=z3(),
+    st = AutopilotState(
+        sigma=zeros(),
+        fresh=zeros(dtype=np.bool_),
+        I_V=zeros(),
+        delta_t_prev=zeros(),
+        delta_prev=zeros(4),
+        sat=zeros(),
+        eta=zeros(),
+        e_q=zeros(4),
+        Va=zeros(),
+        Va_err=zeros(),
+        T_req=zeros(),
+        s=zeros(3),
+        w_dw_w=zeros(3),
+        w_dot_cmd_b=zeros(3),
+        tau_cmd=zeros(3),
+        delta_cmd=zeros(4),
+        saturated=zeros(4, dtype=np.bool_),
+        vr_b=zeros(3),
+        q_bw=zeros(4),
+        q_nw=zeros(4),
+        w_nw_w=zeros(3),
+        w_nd_w=zeros(3),
+        w_nd_w_dot=zeros(3),
+        f_b=zeros(3),
+        tau_b=zeros(3),
     )
+    st.sigma[:] = 1.0
+    st.fresh[:] = True
+    st.eta[:] = 1.0  # q_dw = identity before the first call
+    st.delta_t_prev[:] = delta_t
+    st.delta_prev[:, 3] = delta_t
+    st.delta_cmd[:, 3] = delta_t
+    return st
 
 
 # --- the per-aircraft law -------------------------------------------------------------
