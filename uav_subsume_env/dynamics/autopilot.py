@@ -31,6 +31,9 @@ of the :class:`AutopilotState` arrays (first axis = aircraft). :class:`Autopilot
 the batched public API over a compiled loop of it; its ``params`` and ``state`` are
 what a compiled driver passes to the kernel directly. Every aircraft sees the same
 operations whatever n is, so a batch gives bitwise the same commands as single runs.
+As in ``fixedwing``, the kernel is ``inline="always"`` and ``error_model="numpy"``:
+called out of line, passing the state tuple of 25 arrays and its unpruned reference
+counts cost 1.1 us per aircraft, against 0.35 us inlined.
 """
 
 from __future__ import annotations

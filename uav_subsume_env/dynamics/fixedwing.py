@@ -22,6 +22,12 @@ arrays passed in (it allocates nothing):
 * :func:`q_bw_k`, :func:`control_terms_k`, :func:`moment_allocation_k`: the wind frame
   and what the autopilot needs of the model (§5.3, §5.5).
 
+The kernels are ``inline="always"`` (compiled into each caller: calling one with a
+93-field params tuple and array views costs as much as a derivative) and
+``error_model="numpy"`` (every division is guarded, and without ZeroDivisionError
+paths numba prunes the reference counting of the array views; measured RK4 step of
+one aircraft 0.4 us instead of 1.0 us).
+
 The public functions (:func:`air_data`, :func:`forces_moments`, :func:`step`, ...) work
 on a batch of n aircraft, ``(n, 13)``/``(n, 4)``/``(n, 3)`` (or single ``(13,)``/...
 inputs for single outputs): they validate and broadcast, then run one compiled loop
