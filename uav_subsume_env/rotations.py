@@ -29,8 +29,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
+
+from uav_subsume_env._jit import kernel
 
 __all__ = [
     "IDENTITY",
@@ -66,19 +67,19 @@ IDENTITY.setflags(write=False)
 # They allocate nothing, so the compiled driver calls them per aircraft.
 
 
-@njit(cache=True)
+@kernel
 def dot3(a, b):
     """a . b of two (3,) vectors."""
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit(cache=True)
+@kernel
 def norm3(a):
     """|a| of a (3,) vector."""
     return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
 
 
-@njit(cache=True)
+@kernel
 def cross_k(a, b, out):
     """out = a x b, (3,)."""
     a0, a1, a2 = a[0], a[1], a[2]
@@ -88,7 +89,7 @@ def cross_k(a, b, out):
     out[2] = a0 * b1 - a1 * b0
 
 
-@njit(cache=True)
+@kernel
 def mat_vec_k(R, v, out):
     """out = R @ v, R (3, 3)."""
     v0, v1, v2 = v[0], v[1], v[2]
@@ -97,7 +98,7 @@ def mat_vec_k(R, v, out):
     out[2] = R[2, 0] * v0 + R[2, 1] * v1 + R[2, 2] * v2
 
 
-@njit(cache=True)
+@kernel
 def mat_t_vec_k(R, v, out):
     """out = R.T @ v, R (3, 3)."""
     v0, v1, v2 = v[0], v[1], v[2]
@@ -106,7 +107,7 @@ def mat_t_vec_k(R, v, out):
     out[2] = R[0, 2] * v0 + R[1, 2] * v1 + R[2, 2] * v2
 
 
-@njit(cache=True)
+@kernel
 def skew_pinv_apply_k(v, x, min_norm, out):
     """out = S(v)^+ x = -(v x x) / max(|v|^2, min_norm^2) (PHYSICS.md §1.2)."""
     n2 = max(v[0] * v[0] + v[1] * v[1] + v[2] * v[2], min_norm * min_norm)
@@ -117,7 +118,7 @@ def skew_pinv_apply_k(v, x, min_norm, out):
     out[2] = -(v0 * x1 - v1 * x0) / n2
 
 
-@njit(cache=True)
+@kernel
 def quat_multiply_k(q1, q2, out):
     """out = q1 (x) q2 (Hamilton; apply q2 first, then q1)."""
     w1, x1, y1, z1 = q1[0], q1[1], q1[2], q1[3]
@@ -128,7 +129,7 @@ def quat_multiply_k(q1, q2, out):
     out[3] = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
 
 
-@njit(cache=True)
+@kernel
 def quat_conjugate_k(q, out):
     """out = [eta, -eps]."""
     out[0] = q[0]
@@ -137,7 +138,7 @@ def quat_conjugate_k(q, out):
     out[3] = -q[3]
 
 
-@njit(cache=True)
+@kernel
 def quat_normalize_k(q, out):
     """out = q / |q|; a zero or non-finite quaternion gives the identity."""
     n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
@@ -150,7 +151,7 @@ def quat_normalize_k(q, out):
     out[3] = q[3] / n
 
 
-@njit(cache=True)
+@kernel
 def quat_rotate_k(q, v, out):
     """out = R(q) v: with q = q_ab and v = v_b, out = v_a."""
     eta, e0, e1, e2 = q[0], q[1], q[2], q[3]
@@ -163,7 +164,7 @@ def quat_rotate_k(q, v, out):
     out[2] = v2 + eta * t2 + (e0 * t1 - e1 * t0)
 
 
-@njit(cache=True)
+@kernel
 def quat_rotate_inverse_k(q, v, out):
     """out = R(q)^T v: with q = q_ab and v = v_a, out = v_b."""
     eta, e0, e1, e2 = q[0], q[1], q[2], q[3]
@@ -176,7 +177,7 @@ def quat_rotate_inverse_k(q, v, out):
     out[2] = v2 - eta * t2 + (e0 * t1 - e1 * t0)
 
 
-@njit(cache=True)
+@kernel
 def quat_to_matrix_k(q, R):
     """R (3, 3) = I + 2 eta S(eps) + 2 S(eps)^2; q_ab gives R_b_a."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -194,7 +195,7 @@ def quat_to_matrix_k(q, R):
     R[2, 2] = 1.0 - 2.0 * (xx + yy)
 
 
-@njit(cache=True)
+@kernel
 def quat_from_matrix_k(R, out):
     """Shepperd's method: the candidate with the largest pivot, eta >= 0."""
     m00, m11, m22 = R[0, 0], R[1, 1], R[2, 2]
@@ -235,7 +236,7 @@ def quat_from_matrix_k(R, out):
     out[3] = s * (d / n)
 
 
-@njit(cache=True)
+@kernel
 def quat_from_axis_angle_k(axis, angle, out):
     """[cos(angle/2), k sin(angle/2)], k = axis / |axis| (a zero axis: identity)."""
     n = norm3(axis)
@@ -251,7 +252,7 @@ def quat_from_axis_angle_k(axis, angle, out):
     out[3] = s * a2 / n
 
 
-@njit(cache=True)
+@kernel
 def quat_from_rotvec_k(rv, out):
     """Quaternion of a rotation vector (axis times angle [rad]); zero: identity."""
     r0, r1, r2 = rv[0], rv[1], rv[2]
@@ -267,7 +268,7 @@ def quat_from_rotvec_k(rv, out):
     out[3] = scale * r2
 
 
-@njit(cache=True)
+@kernel
 def quat_to_rotvec_k(q, out):
     """Rotation vector (3,) of the shortest rotation of q (angle in [0, pi])."""
     sg = -1.0 if q[0] < 0.0 else 1.0
@@ -282,7 +283,7 @@ def quat_to_rotvec_k(q, out):
     out[2] = scale * z
 
 
-@njit(cache=True)
+@kernel
 def quat_from_two_vectors_k(a, b, fallback, has_fallback, min_norm, out):
     """Minimal rotation turning a's direction onto b's (see quat_from_two_vectors)."""
     na = norm3(a)
@@ -329,7 +330,7 @@ def quat_from_two_vectors_k(a, b, fallback, has_fallback, min_norm, out):
     out[3] = q3 / qn
 
 
-@njit(cache=True)
+@kernel
 def quat_error_k(q_nd, q_nw, sigma, out):
     """e_q+- = [1 - sigma eta_dw, eps_dw] with q_dw = q_nd* (x) q_nw (§2)."""
     w1, x1, y1, z1 = q_nd[0], -q_nd[1], -q_nd[2], -q_nd[3]
@@ -341,13 +342,13 @@ def quat_error_k(q_nd, q_nw, sigma, out):
     out[0] = 1.0 - sigma * eta
 
 
-@njit(cache=True)
+@kernel
 def update_error_sign_k(eta, sigma, delta_h):
     """Hysteretic sign (PHYSICS.md §5.1): flip only where sigma eta < -delta_h."""
     return -sigma if sigma * eta < -delta_h else sigma
 
 
-@njit(cache=True)
+@kernel
 def quat_make_continuous_k(q, q_prev, out):
     """out = -q where q . q_prev < 0, else q."""
     d = q[0] * q_prev[0] + q[1] * q_prev[1] + q[2] * q_prev[2] + q[3] * q_prev[3]
@@ -355,7 +356,7 @@ def quat_make_continuous_k(q, q_prev, out):
     out[0], out[1], out[2], out[3] = s * q[0], s * q[1], s * q[2], s * q[3]
 
 
-@njit(cache=True)
+@kernel
 def quat_to_euler_k(q, out):
     """ZYX Euler [phi, theta, psi] [rad] of q_nb."""
     e0, e1, e2, e3 = q[0], q[1], q[2], q[3]
@@ -364,7 +365,7 @@ def quat_to_euler_k(q, out):
     out[2] = math.atan2(2.0 * (e0 * e3 + e1 * e2), e0**2 + e1**2 - e2**2 - e3**2)
 
 
-@njit(cache=True)
+@kernel
 def quat_from_euler_k(euler, out):
     """ZYX [phi, theta, psi] [rad] -> q_nb."""
     cphi, sphi = math.cos(euler[0] / 2), math.sin(euler[0] / 2)
@@ -382,7 +383,7 @@ def quat_from_euler_k(euler, out):
 # over the kernels above on flat (N, 3|4) rows.
 
 
-@njit(cache=True)
+@kernel
 def _loop_qq(kind, a, b, out):
     for i in range(a.shape[0]):
         if kind == 0:
@@ -391,7 +392,7 @@ def _loop_qq(kind, a, b, out):
             quat_make_continuous_k(a[i], b[i], out[i])
 
 
-@njit(cache=True)
+@kernel
 def _loop_qv(kind, q, v, out):
     for i in range(q.shape[0]):
         if kind == 0:
@@ -400,7 +401,7 @@ def _loop_qv(kind, q, v, out):
             quat_rotate_inverse_k(q[i], v[i], out[i])
 
 
-@njit(cache=True)
+@kernel
 def _loop_unary(kind, a, out):
     for i in range(a.shape[0]):
         if kind == 0:
@@ -417,25 +418,25 @@ def _loop_unary(kind, a, out):
             quat_from_euler_k(a[i], out[i])
 
 
-@njit(cache=True)
+@kernel
 def _loop_to_matrix(q, R):
     for i in range(q.shape[0]):
         quat_to_matrix_k(q[i], R[i])
 
 
-@njit(cache=True)
+@kernel
 def _loop_from_matrix(R, q):
     for i in range(R.shape[0]):
         quat_from_matrix_k(R[i], q[i])
 
 
-@njit(cache=True)
+@kernel
 def _loop_mat_vec(R, v, out):
     for i in range(R.shape[0]):
         mat_vec_k(R[i], v[i], out[i])
 
 
-@njit(cache=True)
+@kernel
 def _loop_skew_pinv(v, min_norm, S):
     for i in range(v.shape[0]):
         n2 = max(v[i, 0] ** 2 + v[i, 1] ** 2 + v[i, 2] ** 2, min_norm * min_norm)
@@ -448,19 +449,19 @@ def _loop_skew_pinv(v, min_norm, S):
         S[i, 2, 1] = -v[i, 0] / n2
 
 
-@njit(cache=True)
+@kernel
 def _loop_axis_angle(axis, angle, out):
     for i in range(axis.shape[0]):
         quat_from_axis_angle_k(axis[i], angle[i], out[i])
 
 
-@njit(cache=True)
+@kernel
 def _loop_two_vectors(a, b, fb, has_fb, min_norm, out):
     for i in range(a.shape[0]):
         quat_from_two_vectors_k(a[i], b[i], fb[i], has_fb, min_norm, out[i])
 
 
-@njit(cache=True)
+@kernel
 def _loop_error(q_nd, q_nw, sigma, out):
     for i in range(q_nd.shape[0]):
         quat_error_k(q_nd[i], q_nw[i], sigma[i], out[i])

@@ -119,3 +119,94 @@ def check_spaces_over_episode(env_fn: Callable[[], Any], steps: int, seed: int =
         obs, *_ = env.step(actions)
         assert env.state_space.contains(env.state()), "state() out of state_space"
     env.close()
+
+
+def fuzz_finite(
+    mode: str, n_envs: int, n_uavs: int, aircraft_substeps: int, seed: int = 0
+) -> dict[str, Any]:
+    """Fly random and adversarial inputs through the closed loop; assert finiteness.
+
+    Inputs are re-drawn every substep: in ``residual`` mode rotation vectors of norm
+    up to 2 rad per slot (both slots of ``waypoint, residual, collision, residual_b,
+    ground, wind``), mostly at the bound; in ``guidance`` mode arbitrary unit
+    quaternions with rates up to 5 rad/s and speeds 0-120 m/s; in ``surfaces`` mode
+    every surface at +-delta_max or random, throttle 0 or 1. Envs whose UAVs are all
+    down are restarted at random states (any attitude, 5-90 m/s).
+
+    Args:
+        mode: ``"residual"``, ``"guidance"`` or ``"surfaces"``.
+        n_envs, n_uavs: batch size.
+        aircraft_substeps: how many aircraft-substeps to fly in all.
+        seed: input and turbulence seed.
+
+    Returns:
+        ``{"aircraft_substeps": int, "crashes": {reason: count}}``.
+
+    Raises:
+        AssertionError: a state or control became non-finite.
+    """
+    from uav_subsume_env.envs.core import CRASH_NAMES, SimConfig, Simulator
+    from uav_subsume_env.rotations import quat_from_euler, quat_normalize
+    from uav_subsume_env.world.layouts import paper_layout
+
+    if mode not in ("residual", "guidance", "surfaces"):
+        raise ValueError(f"unknown mode {mode!r}")
+    rng = np.random.default_rng(seed)
+    layers = ("waypoint", "residual", "collision", "residual_b", "ground", "wind")
+    cfg = SimConfig(layers=layers) if mode == "residual" else SimConfig()
+    E, U = int(n_envs), int(n_uavs)
+    n = E * U
+    sim = Simulator(paper_layout(), E, U, cfg)
+    dm = cfg.airframe.delta_max
+    wps = np.array([[0.0, 600.0, -100.0], [400.0, 1200.0, -120.0]])
+
+    def starts(k: int) -> np.ndarray:
+        x = np.zeros((k, 13))
+        x[:, 0] = rng.uniform(-600, 600, k)
+        x[:, 1] = rng.uniform(-600, 1200, k)
+        x[:, 2] = -rng.uniform(20, 300, k)
+        x[:, 3:6] = rng.normal(size=(k, 3)) * rng.uniform(5, 90, (k, 1)) / 1.7
+        x[:, 6:10] = quat_from_euler(rng.uniform(-np.pi, np.pi, (k, 3)))
+        x[:, 10:13] = rng.normal(scale=1.0, size=(k, 3))
+        return x
+
+    sim.reset(starts(n).reshape(E, U, 13), wps, [seed * 100003 + e for e in range(E)])
+    flown = 0
+    crashes: dict[str, int] = {}
+    while flown < aircraft_substeps:
+        if mode == "residual":
+            r = rng.normal(size=(n, 2, 3))
+            r /= np.linalg.norm(r, axis=-1, keepdims=True)
+            at_bound = rng.random((n, 2, 1)) < 0.7
+            r *= 2.0 * np.where(at_bound, 1.0, rng.random((n, 2, 1)))
+            sim.substep(residuals=r, Vd=rng.uniform(0.0, 120.0, n))
+        elif mode == "guidance":
+            q = quat_normalize(rng.normal(size=(n, 4)))
+            w = rng.uniform(-5.0, 5.0, (n, 3))
+            sim.substep(q_cmd=(q, w, rng.uniform(-20, 20, (n, 3))),
+                        Vd=rng.uniform(0.0, 120.0, n))  # fmt: skip
+        else:
+            lim = np.array([dm, dm, dm, 1.0])
+            d = np.where(rng.random((n, 4)) < 0.5, 1.0, -1.0) * lim
+            d = np.where(rng.random((n, 4)) < 0.2, rng.uniform(-dm, dm, (n, 4)), d)
+            d[:, 3] = np.clip(d[:, 3], 0.0, 1.0)
+            sim.substep(surfaces=d)
+        flown += int(np.count_nonzero(sim.alive)) or n
+        x = np.asarray(sim.x)
+        assert np.all(np.isfinite(x)), f"{mode}: non-finite state"
+        assert np.all(np.isfinite(np.asarray(sim.delta))), f"{mode}: non-finite delta"
+        assert np.all(np.isfinite(np.asarray(sim.wind_n))), f"{mode}: non-finite wind"
+        ev = sim.events_this_substep
+        for k in np.asarray(sim.collision_kind)[ev.crashed]:
+            name = CRASH_NAMES[int(k)]
+            crashes[name] = crashes.get(name, 0) + 1
+        down = ~np.asarray(sim.alive).reshape(E, U).any(axis=1)
+        if down.any():
+            k = int(down.sum())
+            sim.reset(
+                np.broadcast_to(starts(U), (E, U, 13)),  # rows of the masked envs
+                wps,
+                [int(s) for s in rng.integers(0, 2**31, k)],
+                env_mask=down,
+            )
+    return {"aircraft_substeps": flown, "crashes": crashes}

@@ -1,4 +1,4 @@
-"""Record the closed-loop golden set from the numpy engine (run once, before the rewrite).
+"""Record the closed-loop golden set from the numpy engine (once, before the rewrite).
 
     PYTHONPATH=/path/to/numpy-engine-checkout python tests/golden/record_closed_loop.py
 

@@ -29,7 +29,9 @@ def record(mode: str) -> dict[str, np.ndarray]:
             sp = env.action_space(a)
             acts[a] = rng.uniform(sp.low, sp.high).astype(np.float32)
         obs, rew, term, trunc, _ = env.step(acts)
-        O.append([obs.get(a, np.zeros_like(env.observation_space(a).low)) for a in agents])
+        O.append(
+            [obs.get(a, np.zeros_like(env.observation_space(a).low)) for a in agents]
+        )
         R.append([rew.get(a, 0.0) for a in agents])
         T.append([term.get(a, True) for a in agents])
     return {

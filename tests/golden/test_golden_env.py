@@ -1,4 +1,4 @@
-"""The PettingZoo env on the compiled core against the numpy engine (all action modes)."""
+"""The PettingZoo env on the compiled core against the numpy engine (every mode)."""
 
 import sys
 from pathlib import Path

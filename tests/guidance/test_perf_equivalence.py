@@ -315,9 +315,9 @@ def test_sensing_replay(ref, name):
     T = ref[f"{name}/ref.q_nr"].shape[0]
     st = sim.guidance.state
     for s in range(T):
-        sim._x = np.array(ref[f"{name}/after.x"][s])
-        sim._wind_n = np.array(ref[f"{name}/after.wind_n"][s])
-        sim._alive = np.array(ref[f"{name}/after.alive"][s])
+        sim._st.x[:] = ref[f"{name}/after.x"][s]
+        sim._st.wind_n[:] = ref[f"{name}/after.wind_n"][s]
+        sim._st.alive[:] = ref[f"{name}/after.alive"][s]
         latch = CollisionLatch(
             *(
                 np.array(ref[f"{name}/after.latch.{f}"][s])
@@ -326,10 +326,10 @@ def test_sensing_replay(ref, name):
         )
         sim.guidance.state = st._replace(collision=latch)
         sim._sense()
-        inp = sim._sens["inp"]
+        inp = sim.sensors
         for f in _INP_ARRAYS:
             _same(getattr(inp, f), ref[f"{name}/inp.{f}"][s + 1], f"{name} {s} {f}")
-        _same(sim._sens["agl"], ref[f"{name}/after.agl"][s], f"{name} {s} agl")
+        _same(sim.agl, ref[f"{name}/after.agl"][s], f"{name} {s} agl")
 
 
 @pytest.mark.parametrize("tag", ["QA", "QB"])

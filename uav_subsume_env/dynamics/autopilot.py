@@ -43,9 +43,9 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from uav_subsume_env._jit import kernel
 from uav_subsume_env.dynamics.airframe import AEROSONDE_50, Airframe, AirframeParams
 from uav_subsume_env.dynamics.fixedwing import (
     control_terms_k,
@@ -313,7 +313,7 @@ def autopilot_state(n: int, delta_t: float = 0.5) -> AutopilotState:
 # --- the per-aircraft law -------------------------------------------------------------
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def autopilot_step_k(
     ap, st, i, x, wind_n, q_nd, w_nd_d, w_nd_d_dot, Vd, Vd_dot, dt, delta
 ):
@@ -464,7 +464,7 @@ def autopilot_step_k(
     st.saturated[i, 3] = sat != 0.0
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def _wind_frame_rate(ap, st, i, x, ct):
     """``w_bw_w = [-alpha_dot sin(beta), -alpha_dot cos(beta), beta_dot]`` (§1.3).
 
@@ -487,7 +487,7 @@ def _wind_frame_rate(ap, st, i, x, ct):
     return -alpha_dot * math.sin(beta), -alpha_dot * math.cos(beta), beta_dot
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _autopilot_loop(ap, st, x, wind_n, q_nd, w_nd_d, w_nd_d_dot, Vd, Vd_dot, dt, delta):
     for i in range(x.shape[0]):
         autopilot_step_k(

@@ -48,9 +48,9 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from uav_subsume_env._jit import kernel
 from uav_subsume_env.dynamics.airframe import Airframe, AirframeParams
 from uav_subsume_env.rotations import (
     quat_from_euler,
@@ -202,7 +202,7 @@ class AircraftControlTerms(NamedTuple):
 # Per-aircraft kernels
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def air_velocity_k(x, wind_n, vr_b):
     """Air-relative velocity ``vr_b = v_b - R_n_b wind_n`` (PHYSICS §1.3) into vr_b."""
     quat_rotate_inverse_k(x[6:10], wind_n, vr_b)  # wind in b
@@ -211,7 +211,7 @@ def air_velocity_k(x, wind_n, vr_b):
     vr_b[2] = x[5] - vr_b[2]
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def air_terms_k(vr_b, Va_floor):
     """Air data of the air-relative velocity vr_b (PHYSICS §1.3).
 
@@ -234,7 +234,7 @@ def air_terms_k(vr_b, Va_floor):
     return Va2, Va, Va_f, sh, sh_f, alpha, beta
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def air_data_k(x, wind_n, gust_b, vr_b):
     """``vr_b = v_b - R_n_b wind_n - gust_b`` into vr_b; returns (Va, alpha, beta)."""
     air_velocity_k(x, wind_n, vr_b)
@@ -245,7 +245,7 @@ def air_data_k(x, wind_n, gust_b, vr_b):
     return Va, alpha, beta
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def lift_drag_k(af, alpha, sin_a, cos_a, q_c_2Va, delta_e):
     """Stall-blended lift and drag coefficients ``(C_L, C_D)`` (PHYSICS §2.2).
 
@@ -279,7 +279,7 @@ def lift_drag_k(af, alpha, sin_a, cos_a, q_c_2Va, delta_e):
     return C_L, C_D
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def side_moment_coefficients_k(
     af, alpha, beta, p_b_2Va, q_c_2Va, r_b_2Va, delta_e, delta_a, delta_r
 ):
@@ -318,7 +318,7 @@ def side_moment_coefficients_k(
     return C_Y, C_ell, C_m, C_n
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def propulsion_k(af, Va, Va2, delta_t):
     """McLain motor and propeller (PHYSICS §2.3): ``(T_p, Q_p)`` [N, N m].
 
@@ -343,7 +343,7 @@ def propulsion_k(af, Va, Va2, delta_t):
     return T_p, Q_p
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def forces_moments_k(af, x, delta, vr_b, f_b, tau_b):
     """Total body force (gravity, aerodynamics, thrust) and moment about the CG.
 
@@ -378,7 +378,7 @@ def forces_moments_k(af, x, delta, vr_b, f_b, tau_b):
     return Va, alpha, beta
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def rigid_body_k(af, x, f_b, tau_b, x_dot):
     """Rigid-body state derivative for body force and moment (PHYSICS §2.1).
 
@@ -408,7 +408,7 @@ def rigid_body_k(af, x, f_b, tau_b, x_dot):
     )
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def derivatives_k(af, x, delta, wind_n, gust_b, x_dot):
     """State derivative ``x_dot (13,)`` with controls and wind (PHYSICS §2)."""
     vr_b, f_b, tau_b = x_dot[0:3], x_dot[3:6], x_dot[10:13]  # scratch until the end
@@ -420,7 +420,7 @@ def derivatives_k(af, x, delta, wind_n, gust_b, x_dot):
     rigid_body_k(af, x, f_b, tau_b, x_dot)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def rk4_step_k(af, x, delta, wind_n, gust_b, dt, work, x_out):
     """One classical RK4 step of dt [s], controls and wind held; |q_nb| = 1 after.
 
@@ -456,7 +456,7 @@ def rk4_step_k(af, x, delta, wind_n, gust_b, dt, work, x_out):
     quat_normalize_k(x_out[6:10], x_out[6:10])
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def q_bw_k(alpha, beta, out):
     """q_bw (rotates w into b, §1.3): ``[cos(a/2), 0, -sin(a/2), 0] (x) [cos(b/2), 0, 0,
     sin(b/2)] = [ca cb, -sa sb, -sa cb, ca sb]`` into out (4,)."""
@@ -468,7 +468,7 @@ def q_bw_k(alpha, beta, out):
     out[3] = ca * sb
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def thrust_inverse_k(af, Va, Va2, T, T0):
     """Throttle in [0, 1] giving thrust T at airspeed Va (inverts :func:`propulsion_k`).
 
@@ -491,7 +491,7 @@ def thrust_inverse_k(af, Va, Va2, T, T0):
     return min(max(delta_t, 0.0), 1.0)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def control_terms_k(af, x, wind_n, delta_t_prev, Va_min, vr_b):
     """Air data, moment and airspeed model terms of one aircraft (§5.3, §5.5).
 
@@ -546,7 +546,7 @@ def control_terms_k(af, x, wind_n, delta_t_prev, Va_min, vr_b):
     )
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@kernel
 def moment_allocation_k(af, Va, alpha, beta, w_nb_b, Q_p, tau0, B):
     """Affine moment model ``tau_b = tau0 + B [delta_a, delta_e, delta_r]`` (§5.3).
 
@@ -586,7 +586,7 @@ def moment_allocation_k(af, Va, alpha, beta, w_nb_b, Q_p, tau0, B):
 # Compiled loops over aircraft (the batched API below is a thin wrapper around them)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _air_data_loop(x, wind_n, gust_b, vr_b, air):
     for i in range(x.shape[0]):
         air[i, 0], air[i, 1], air[i, 2] = air_data_k(
@@ -594,15 +594,14 @@ def _air_data_loop(x, wind_n, gust_b, vr_b, air):
         )
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _propulsion_loop(af, Va, delta_t, out):
     for i in range(Va.shape[0]):
         out[i, 0], out[i, 1] = propulsion_k(af, Va[i], Va[i] * Va[i], delta_t[i])
 
 
-@njit(cache=True, error_model="numpy")
-def _forces_moments_loop(af, x, delta, wind_n, gust_b, f_b, tau_b):
-    vr_b = np.empty(3)
+@kernel
+def _forces_moments_loop(af, x, delta, wind_n, gust_b, f_b, tau_b, vr_b):
     for i in range(x.shape[0]):
         air_velocity_k(x[i], wind_n[i], vr_b)
         for j in range(3):
@@ -610,32 +609,31 @@ def _forces_moments_loop(af, x, delta, wind_n, gust_b, f_b, tau_b):
         forces_moments_k(af, x[i], delta[i], vr_b, f_b[i], tau_b[i])
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _rigid_body_loop(af, x, f_b, tau_b, x_dot):
     for i in range(x.shape[0]):
         rigid_body_k(af, x[i], f_b[i], tau_b[i], x_dot[i])
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _derivatives_loop(af, x, delta, wind_n, gust_b, x_dot):
     for i in range(x.shape[0]):
         derivatives_k(af, x[i], delta[i], wind_n[i], gust_b[i], x_dot[i])
 
 
-@njit(cache=True, error_model="numpy")
-def _step_loop(af, x, delta, wind_n, gust_b, dt, x_out):
-    work = np.empty((4, 13))
+@kernel
+def _step_loop(af, x, delta, wind_n, gust_b, dt, x_out, work):
     for i in range(x.shape[0]):
         rk4_step_k(af, x[i], delta[i], wind_n[i], gust_b[i], dt, work, x_out[i])
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _q_bw_loop(alpha, beta, out):
     for i in range(alpha.shape[0]):
         q_bw_k(alpha[i], beta[i], out[i])
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _wind_frame_loop(x, wind_n, gust_b, vr_b, air, q_nw):
     for i in range(x.shape[0]):
         Va, alpha, beta = air_data_k(x[i], wind_n[i], gust_b[i], vr_b[i])
@@ -644,7 +642,7 @@ def _wind_frame_loop(x, wind_n, gust_b, vr_b, air, q_nw):
         quat_multiply_k(x[i, 6:10], q_nw[i], q_nw[i])  # q_nw = q_nb (x) q_bw
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _moment_allocation_loop(af, Va, alpha, beta, w_nb_b, Q_p, tau0, B):
     for i in range(Va.shape[0]):
         moment_allocation_k(
@@ -652,13 +650,13 @@ def _moment_allocation_loop(af, Va, alpha, beta, w_nb_b, Q_p, tau0, B):
         )
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _thrust_inverse_loop(af, Va, Va2, T, T0, out):
     for i in range(Va.shape[0]):
         out[i] = thrust_inverse_k(af, Va[i], Va2[i], T[i], T0[i])
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _control_terms_loop(af, x, wind_n, delta_t_prev, Va_min, vr_b, out):
     for i in range(x.shape[0]):
         ct = control_terms_k(af, x[i], wind_n[i], delta_t_prev[i], Va_min, vr_b[i])
@@ -773,6 +771,7 @@ def forces_moments(
         _rows(gust_b, 3, n, "gust_b"),
         f_b,
         tau_b,
+        np.empty(3),
     )
     return (f_b[0], tau_b[0]) if single else (f_b, tau_b)
 
@@ -835,6 +834,7 @@ def step(
         _rows(gust_b, 3, n, "gust_b"),
         float(dt),
         x_out,
+        np.empty((4, 13)),
     )
     return x_out[0] if single else x_out
 

@@ -62,8 +62,9 @@ from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
+
+from uav_subsume_env._jit import kernel
 
 __all__ = [
     "DrydenConfig",
@@ -380,7 +381,7 @@ def _new_state(n: int) -> DrydenState:
 # operations per call wherever Numba's pruning fails, e.g. around a call that is not
 # inlined). Allocating inside a kernel is then a compile error. error_model="numpy":
 # x / 0 gives inf/nan as in numpy (the numpy engine's semantics), no exception branch.
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _interp_k(x, xp, fp):
     """``np.interp(x, xp, fp)`` for one point, same arithmetic (xp increasing)."""
     if x != x:
@@ -399,7 +400,7 @@ def _interp_k(x, xp, fp):
     return slope * (x - xp[j]) + fp[j]
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def dryden_parameters_k(dp, h):
     """Scale lengths and intensities at altitude h, m (PHYSICS.md §4.2, table §4.3).
 
@@ -432,7 +433,7 @@ def dryden_parameters_k(dp, h):
     return L_mid, L_mid, L_mid, sig_mid, sig_mid, sig_mid
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def ou_discrete_k(T, dt):
     """Exact step of the u filter A = -1/T, B = 1 (§4.4): (phi, q).
 
@@ -442,13 +443,13 @@ def ou_discrete_k(T, dt):
     return math.exp(-a), 0.5 * T * -math.expm1(-2.0 * a)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def ou_normalized_k(a):
     """u step in normalised coordinates, a = V dt / L: z <- phi z + g n; (phi, g)."""
     return math.exp(-a), math.sqrt(-math.expm1(-2.0 * a))
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def double_pole_q_k(b):
     """Normalised process covariance I - Phi_z Phi_z^T of the v/w step, b = 2 dt / T.
 
@@ -471,7 +472,7 @@ def double_pole_q_k(b):
     return q11, q12, q22
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def double_pole_discrete_k(T, dt, Phi, Q):
     """Exact step of the v/w filter A = [[0, 1], [-1/T^2, -2/T]], B = [0; 1] (§4.4).
 
@@ -491,7 +492,7 @@ def double_pole_discrete_k(T, dt, Phi, Q):
     Q[1, 1] = 0.25 * T * q22
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def double_pole_stationary_k(T, P):
     """Writes P (2, 2) = diag(T^3/4, T/4), the stationary covariance of v/w."""
     P[0, 0] = 0.25 * T**3
@@ -500,7 +501,7 @@ def double_pole_stationary_k(T, P):
     P[1, 1] = 0.25 * T
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def double_pole_normalized_k(a):
     """Normalised v/w step for a = V dt / L: z <- Phi_z z + G n.
 
@@ -519,7 +520,7 @@ def double_pole_normalized_k(a):
     return e + ea, ea, -ea, e - ea, l11, l21, l22
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def output_matrix_k(sigma_u, sigma_v, sigma_w, cos_g, sin_g, H):
     """Writes H (3, 5) with gust_n = H @ z, z = [u, v1, w1, v2, w2] (§4.4, §4.5).
 
@@ -541,7 +542,7 @@ def output_matrix_k(sigma_u, sigma_v, sigma_w, cos_g, sin_g, H):
     H[2, 4] = (0.5 * _SQRT3) * sigma_w
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def gust_frame_k(dp, north, east):
     """(cos, sin) of the gust-frame heading (R_g_n): the configured heading, else
     that of the horizontal mean wind (north, east), m/s; north when that is zero."""
@@ -553,7 +554,7 @@ def gust_frame_k(dp, north, east):
     return 1.0, 0.0
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def set_mean_wind_k(dp, st, i, mean_n):
     """Set aircraft i's mean wind ``mean_n`` (3,), NED, m/s, and its gust frame.
 
@@ -569,7 +570,7 @@ def set_mean_wind_k(dp, st, i, mean_n):
     st.Va_tol[i] = -1.0
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _gust_k(st, i):
     """st.gust_n[i] = st.H[i] @ st.z[i] (§4.5)."""
     H, z, gust_n = st.H[i], st.z[i], st.gust_n[i]
@@ -580,7 +581,7 @@ def _gust_k(st, i):
         gust_n[r] = acc
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _set_parameters_k(dp, st, i, h):
     """L, sigma and H of aircraft i at altitude h."""
     L_u, L_v, L_w, s_u, s_v, s_w = dryden_parameters_k(dp, h)
@@ -593,7 +594,7 @@ def _set_parameters_k(dp, st, i, h):
     output_matrix_k(s_u, s_v, s_w, st.cos_g[i], st.sin_g[i], st.H[i])
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _set_double_pole_k(Phi_z, G, a):
     """Phi_z, G (2, 2) = the normalised v/w step for a = V dt / L."""
     p11, p12, p21, p22, l11, l21, l22 = double_pole_normalized_k(a)
@@ -607,7 +608,7 @@ def _set_double_pole_k(Phi_z, G, a):
     G[1, 1] = l22
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def dryden_reset_k(dp, st, i, h, Va):
     """Restart aircraft i in stationarity at altitude h, airspeed Va (§4.4 step 4).
 
@@ -624,7 +625,7 @@ def dryden_reset_k(dp, st, i, h, Va):
     st.Va_tol[i] = -1.0
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def dryden_update_k(dp, st, i, dt, h, Va):
     """Recompute aircraft i's coefficients where it has moved (config.recompute_tol).
 
@@ -642,7 +643,7 @@ def dryden_update_k(dp, st, i, dt, h, Va):
         _recompute_k(dp, st, i, dt, h, Va, stale_h)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _recompute_k(dp, st, i, dt, h, Va, stale_h):
     """The recomputation of :func:`dryden_update_k` (off the per-step path)."""
     if stale_h:  # altitude moved: new L, sigma and H
@@ -665,7 +666,7 @@ def _recompute_k(dp, st, i, dt, h, Va, stale_h):
     st.Va_tol[i] = dp.recompute_tol * (1.0 if V < 1.0 else V)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def dryden_advance_k(st, i, n):
     """Filter step of aircraft i with the coefficients in use (turbulence on only).
 
@@ -684,7 +685,7 @@ def dryden_advance_k(st, i, n):
     _gust_k(st, i)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def dryden_step_k(dp, st, i, dt, h, Va, noise5, wind_out):
     """Advance aircraft i's turbulence by dt (exact discretisation, §4.4).
 
@@ -707,7 +708,7 @@ def dryden_step_k(dp, st, i, dt, h, Va, noise5, wind_out):
     dryden_wind_out_k(dp, st, i, wind_out)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def dryden_step_next_k(dp, st, noise, pos, i, dt, h, Va, wind_out):
     """:func:`dryden_step_k` with aircraft i's next noise row, for the driver.
 
@@ -722,7 +723,7 @@ def dryden_step_next_k(dp, st, noise, pos, i, dt, h, Va, wind_out):
     dryden_wind_out_k(dp, st, i, wind_out)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def dryden_wind_out_k(dp, st, i, wind_out):
     """Writes wind_out (3,) = mean_n[i] + gust_n[i], NED, m/s (off: mean_n[i])."""
     for c in range(3):
@@ -732,7 +733,7 @@ def dryden_wind_out_k(dp, st, i, wind_out):
 
 
 # ---------------------------------------------------------------- compiled loops
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _parameters_loop(dp, h, out):
     """out (6, m) = (L_u, L_v, L_w, sigma_u, sigma_v, sigma_w) at each h (m,)."""
     for k in range(h.shape[0]):
@@ -741,38 +742,38 @@ def _parameters_loop(dp, h, out):
             out[j, k] = p[j]
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _ou_loop(T, dt, phi, q):
     for k in range(T.shape[0]):
         phi[k], q[k] = ou_discrete_k(T[k], dt)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _double_pole_loop(T, dt, Phi, Q):
     for k in range(T.shape[0]):
         double_pole_discrete_k(T[k], dt, Phi[k], Q[k])
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _stationary_loop(T, P):
     for k in range(T.shape[0]):
         double_pole_stationary_k(T[k], P[k])
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _set_mean_loop(dp, st, idx, mean_n):
     for k in range(idx.shape[0]):
         set_mean_wind_k(dp, st, idx[k], mean_n[idx[k]])
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _reset_loop(dp, st, idx, h, Va):
     for k in range(idx.shape[0]):
         i = idx[k]
         dryden_reset_k(dp, st, i, h[i], Va[i])
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _step_loop(dp, st, noise, pos, dt, h, Va, wind_out):
     """dryden_step_next_k for every aircraft, written with its three parts: they are
     small enough for LLVM to inline into the loop, dryden_step_next_k is not, and a

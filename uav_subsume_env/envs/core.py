@@ -1,18 +1,25 @@
-"""The batched closed loop: E envs x U UAVs through one city (INTERNALS.md "core").
+"""The compiled closed loop: E envs x U UAVs through one city (INTERNALS.md "core").
 
 Flat aircraft axis n = E * U, env-major: aircraft ``k = e * U + u``. Nothing here knows
-PettingZoo or Gymnasium. One :meth:`Simulator.substep` is, for all aircraft at once
-(ARCHITECTURE.md "One env step, as data")::
+PettingZoo or Gymnasium. One compiled driver (:func:`_run`) runs K substeps of every
+env in one call: envs in parallel (threads over blocks of envs; the compiled kernels
+release the GIL), their UAVs in order inside, each
+substep per aircraft (ARCHITECTURE.md "One env step, as data")::
 
-    sensors   (cached from the end of the previous substep / reset, see below)
+    sensors   (from the end of the previous substep / reset, see below)
     guidance  q_nd, w_nd_d = compose(layers, sensors, residuals)      eqs. 18-19
     governor  q_nr, w_nr_r, w_nr_r_dot                                PHYSICS §5.6
     autopilot delta = [de, da, dr, dt]                                PHYSICS §5.2-5.5
-    dynamics  x <- fixedwing.step(x, delta, wind_n, dt)               RK4, wind held
-    events    world.collisions(p_prev, p, alive) on (E, U, 3)          swept, earliest
-    wind      wind_n <- Wind.step(dt, h_agl, Va_smooth)               for the next one
+    dynamics  x <- rk4_step(x, delta, wind_n, dt)                     RK4, wind held
+    events    swept collisions of the env (ground, buildings, UAVs),  earliest first
+              arrivals, and the flight envelope (a non-finite state or one beyond
+              ``ENVELOPE_*``: crashed with reason ``"envelope"``, frozen at its last
+              finite state)
+    wind      wind_n <- dryden_step(dt, h_agl, Va_smooth)              for the next one
     sensors   of the new state: air data, ground, building and UAV candidates
 
+Every equation lives in the module that owns it, as a per-aircraft kernel
+(``rotations``, ``dynamics``, ``world``, ``guidance``); this module only wires them.
 So the read-only views after a substep (``air``, ``agl``, ``obstacle``, ...) describe
 the *new* state, and the next substep's guidance uses exactly those sensors (one world
 query per substep). Dead aircraft (crashed or arrived) are frozen: their state is not
@@ -21,58 +28,95 @@ UAV collision tests.
 
 Obstacle candidates given to guidance (``GuidanceInput.p_o_n (n, K', 3)``), in slots:
 
-* ``detect_k`` buildings from ``UrbanMap.detect`` (separating-axis test of the
-  wind-frame detection box against the footprint inflated by ``r_clear``, roof above
-  altitude minus ``roof_margin``), closest first; ``in_box`` True;
+* ``detect_k`` buildings from the world's detection box (separating-axis test of the
+  wind-frame box against the footprint inflated by ``r_clear``, roof above altitude
+  minus ``roof_margin``), closest first; ``in_box`` True;
 * one slot for the currently latched building when it is not among those (so that the
-  latch survives the obstacle leaving the box, PHYSICS §6.5): its closest wall point
-  from ``UrbanMap.building_points``; ``in_box`` False (it keeps, never starts, a latch);
-* ``uav_k`` other UAVs of the same env from ``UrbanMap.detect_uavs`` (3-D sphere-box
-  test or centre distance below ``uav_proximity``), nearest first, the latched one
-  always kept; ``in_box`` = that detection.
+  latch survives the obstacle leaving the box, PHYSICS §6.5): its closest wall point;
+  ``in_box`` False (it keeps, never starts, a latch);
+* ``uav_k`` other UAVs of the same env (3-D sphere-box test or centre distance below
+  ``uav_proximity``), nearest first, the latched one always kept; ``in_box`` = that
+  detection.
 
 The turbulence model gets a low-passed airspeed (first order, ``wind_va_tau``), not the
 raw one, so that its filter coefficients are rebuilt only when the airspeed really moves
 (``DrydenConfig.recompute_tol``), not at every gust.
 
 Randomness (ARCHITECTURE.md): env e's ``SeedSequence`` is spawned into U streams, one
-per UAV, for turbulence; env e behaves bit for bit the same whatever E is and whatever
-the other envs do (tested).
+per UAV, for turbulence; env e behaves bit for bit the same whatever E is, whatever the
+other envs do and whatever the thread count (tested): the envs share no mutable state
+and each env's arithmetic runs in one thread in a fixed order.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from uav_subsume_env._jit import kernel
 from uav_subsume_env.dynamics import fixedwing as fw
 from uav_subsume_env.dynamics.airframe import AEROSONDE_50, Airframe
-from uav_subsume_env.dynamics.autopilot import Autopilot, AutopilotGains
-from uav_subsume_env.dynamics.wind import DRYDEN_SIMULINK, DrydenConfig, Wind
-from uav_subsume_env.guidance.governor import Reference, ReferenceGovernor, _qrot
+from uav_subsume_env.dynamics.autopilot import (
+    Autopilot,
+    AutopilotGains,
+    autopilot_step_k,
+)
+from uav_subsume_env.dynamics.fixedwing import air_data_k, rk4_step_k
+from uav_subsume_env.dynamics.wind import (
+    DRYDEN_SIMULINK,
+    DrydenConfig,
+    Wind,
+    dryden_advance_k,
+    dryden_update_k,
+    dryden_wind_out_k,
+)
+from uav_subsume_env.guidance.governor import (
+    Reference,
+    ReferenceGovernor,
+    governor_step_k,
+)
 from uav_subsume_env.guidance.subsumption import (
     DEFAULT_LAYERS,
+    GuidanceKernelOut,
     GuidanceOutput,
     SubsumptionGuidance,
+    guidance_step_k,
+    guidance_waypoint_k,
     validate_layers,
 )
 from uav_subsume_env.guidance.tasks import (
     GuidanceConfig,
     GuidanceInput,
-    _cols,
-    _stack,
-    waypoint_switch,
-    waypoint_target,
+    Sensors,
+)
+from uav_subsume_env.rotations import (
+    quat_from_rotvec_k,
+    quat_multiply_k,
+    quat_normalize_k,
+    quat_rotate_k,
 )
 from uav_subsume_env.world.urban import (
+    COLLISION_BUILDING,
+    COLLISION_GROUND,
     COLLISION_NONE,
+    COLLISION_UAV,
     DetectionBox,
     UrbanMap,
+    building_point_k,
+    collisions_k,
+    detect_k,
+    detect_uavs_k,
+    ground_k,
+    height_above_ground_k,
+    min_uav_distance_k,
+    wall_clearance_k,
 )
 
 __all__ = [
@@ -80,12 +124,34 @@ __all__ = [
     "Simulator",
     "Obstacle",
     "SubstepEvents",
-    "SimProfile",
+    "StepSummary",
+    "CRASH_ENVELOPE",
+    "CRASH_NAMES",
+    "ENVELOPE_V_MAX",
+    "ENVELOPE_W_MAX",
 ]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
+
+#: crash reason of an aircraft that left the flight envelope (``collision_kind``)
+CRASH_ENVELOPE = 4
+#: the name of every ``collision_kind`` (world ``COLLISION_*`` codes and the envelope)
+CRASH_NAMES = {
+    COLLISION_NONE: "none",
+    COLLISION_GROUND: "ground",
+    COLLISION_BUILDING: "building",
+    COLLISION_UAV: "uav",
+    CRASH_ENVELOPE: "envelope",
+}
+#: flight envelope: ground speed |v_b| [m/s] and body rate |w_nb_b| [rad/s] beyond
+#: which an aircraft is out of the model's validity (crashed, reason "envelope")
+ENVELOPE_V_MAX = 250.0
+ENVELOPE_W_MAX = 60.0
+
+# control paths of the driver
+_MODE_GUIDANCE, _MODE_ATTITUDE, _MODE_SURFACES = 0, 1, 2
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,24 +267,412 @@ class SubstepEvents(NamedTuple):
     arrived: BoolArray
 
 
-class SimProfile:
-    """Accumulated wall time per part of the substep (``Simulator(profile=True)``)."""
+class StepSummary(NamedTuple):
+    """What happened over one :meth:`Simulator.run` call of K substeps (n aircraft).
 
-    PARTS = ("world", "guidance", "governor", "autopilot", "dynamics", "events", "wind")
+    Attributes:
+        crashed: (n,) bool, crashed during the call.
+        arrived: (n,) bool, arrived during the call.
+        margin: (n,) integral over the call of the depth-weighted clearance violation
+            ``max(0, 1 - wall / m_wall) + max(0, 1 - agl / m_agl) + max(0, 1 - d_uav /
+            m_uav)`` [s] while alive (or crashing); zeros unless ``margins`` given.
+    """
 
-    def __init__(self) -> None:
-        self.seconds = dict.fromkeys(self.PARTS, 0.0)
-        self.substeps = 0
+    crashed: BoolArray
+    arrived: BoolArray
+    margin: FloatArray
 
-    def table(self) -> str:
-        """A small text table, per-substep microseconds and share."""
-        tot = sum(self.seconds.values()) or 1.0
-        n = max(self.substeps, 1)
-        rows = [f"{'part':<10} {'us/substep':>11} {'share':>7}"]
-        for k, v in self.seconds.items():
-            rows.append(f"{k:<10} {1e6 * v / n:>11.1f} {100 * v / tot:>6.1f}%")
-        rows.append(f"{'total':<10} {1e6 * tot / n:>11.1f}")
-        return "\n".join(rows)
+
+class CoreParams(NamedTuple):
+    """The driver's own constants (SI units); the modules bring their own params."""
+
+    n_uavs: int
+    dt: float
+    detect_k: int  # building slots
+    uav_k: int  # UAV slots, min(uav_k, U - 1)
+    has_buildings: bool
+    r_uav: float  # protective sphere of a UAV for detection [m]
+    proximity: float  # UAV detection by centre distance [m]
+    dmin: float  # UAV-UAV collision distance, 2 r_uav_collision [m]
+    uav_collisions: bool
+    va_alpha: float  # dt / (wind_va_tau + dt), the airspeed low-pass
+    delta_max: float  # surface limit [rad]
+    v_max: float  # envelope: |v_b| [m/s]
+    w_max: float  # envelope: |w_nb_b| [rad/s]
+
+
+class CoreState(NamedTuple):
+    """The driver's arrays, first axis the aircraft (n); scratch fields carry no
+    meaning between calls. Sizes: Kd building slots, U UAVs per env, R residual
+    slots."""
+
+    x: FloatArray  # (n, 13) [p_n, v_b, q_nb, w_nb_b]
+    x_prev: FloatArray  # (n, 13) state at the start of the substep
+    steps: IntArray  # (E,) substeps since each env's reset
+    alive: BoolArray  # (n,)
+    arrived: BoolArray  # (n,) latched
+    live: BoolArray  # (n,) integrated this substep
+    new_arr: BoolArray  # (n,) arrived this substep
+    out_env: BoolArray  # (n,) left the envelope this substep
+    kind: NDArray[np.int8]  # (n,) collision kind / crash reason
+    other: IntArray  # (n,) building, or other UAV's index in its env
+    t_hit: FloatArray  # (n,) env time of the crash [s]
+    crashed_now: BoolArray  # (n,) last substep
+    arrived_now: BoolArray  # (n,) last substep
+    Va_s: FloatArray  # (n,) low-passed airspeed for the turbulence [m/s]
+    wind_n: FloatArray  # (n, 3) wind held over the next substep [m/s]
+    delta: FloatArray  # (n, 4) controls applied in the last substep
+    delta_cmd: FloatArray  # (n, 4) scratch
+    q_cmd_k: FloatArray  # (n, 4) scratch: propagated attitude command
+    rv: FloatArray  # (n, 3) scratch
+    zero3: FloatArray  # (n, 3) zeros (no body-axis gust)
+    zero_res: FloatArray  # (n, R, 3) zeros (the shadow baseline's residuals)
+    vr_b: FloatArray  # (n, 3) scratch
+    rk4_work: FloatArray  # (n, 4, 13) scratch
+    agl: FloatArray  # (n,) height above the ground below [m]
+    normal: FloatArray  # (n, 3) scratch
+    det_index: IntArray  # (n, Kd) scratch
+    det_p: FloatArray  # (n, Kd, 3) scratch
+    det_pd: FloatArray  # (n, Kd, 3) scratch
+    det_d: FloatArray  # (n, Kd) scratch
+    du_p: FloatArray  # (n, U, 3) scratch
+    du_pd: FloatArray  # (n, U, 3) scratch
+    du_d: FloatArray  # (n, U) scratch
+    du_c: FloatArray  # (n, U) scratch
+    du_in: BoolArray  # (n, U) scratch
+    du_ok: BoolArray  # (n, U) scratch
+    du_used: BoolArray  # (n, U) scratch
+    y_w: FloatArray  # (n, 3) zeros
+    col_kind: NDArray[np.int8]  # (n,) scratch
+    col_other: IntArray  # (n,) scratch
+    col_t: FloatArray  # (n,) scratch
+    col_p: FloatArray  # (n, 3) scratch
+    acc_crashed: BoolArray  # (n,) over the call
+    acc_arrived: BoolArray  # (n,) over the call
+    acc_margin: FloatArray  # (n,) over the call [s]
+
+
+def _core_state(E: int, U: int, Kd: int, R: int) -> CoreState:
+    n = E * U
+    z, b = np.zeros, np.bool_
+    x = z((n, 13))
+    x[:, 6] = 1.0
+    return CoreState(
+        x=x, x_prev=x.copy(), steps=z(E, np.int64), alive=z(n, b), arrived=z(n, b),
+        live=z(n, b), new_arr=z(n, b), out_env=z(n, b), kind=z(n, np.int8),
+        other=np.full(n, -1, np.int64), t_hit=np.full(n, np.nan),
+        crashed_now=z(n, b), arrived_now=z(n, b), Va_s=z(n), wind_n=z((n, 3)),
+        delta=z((n, 4)), delta_cmd=z((n, 4)), q_cmd_k=z((n, 4)), rv=z((n, 3)),
+        zero3=z((n, 3)), zero_res=z((n, R, 3)), vr_b=z((n, 3)),
+        rk4_work=z((n, 4, 13)), agl=z(n), normal=z((n, 3)),
+        det_index=z((n, Kd), np.int64), det_p=z((n, Kd, 3)), det_pd=z((n, Kd, 3)),
+        det_d=z((n, Kd)), du_p=z((n, U, 3)), du_pd=z((n, U, 3)), du_d=z((n, U)),
+        du_c=z((n, U)), du_in=z((n, U), b), du_ok=z((n, U), b),
+        du_used=z((n, U), b), y_w=z((n, 3)), col_kind=z(n, np.int8),
+        col_other=z(n, np.int64), col_t=z(n), col_p=z((n, 3)),
+        acc_crashed=z(n, b), acc_arrived=z(n, b), acc_margin=z(n),
+    )  # fmt: skip
+
+
+def _sensors(n: int, Kp: int) -> Sensors:
+    z = np.zeros
+    return Sensors(
+        p_n=z((n, 3)), v_n=z((n, 3)), Va=z(n), x_w_n=z((n, 3)), wind_n=z((n, 3)),
+        vr_n=z((n, 3)), p_o_n=z((n, Kp, 3)), p_o_dot_n=z((n, Kp, 3)),
+        obstacle_id=np.full((n, Kp), -1, np.int64), is_uav=z((n, Kp), np.bool_),
+        valid=z((n, Kp), np.bool_), in_box=z((n, Kp), np.bool_), p_g_n=z((n, 3)),
+        p_g_dot_n=z((n, 3)),
+    )  # fmt: skip
+
+
+# ------------------------------------------------------------------ compiled driver
+
+
+@kernel
+def _sense_env(cp, m, box, gks, st, sens, e):
+    """Sensors of env e's aircraft at their current state (see the module docstring)."""
+    U, Kd = cp.n_uavs, cp.detect_k
+    e0 = e * U
+    Kp = sens.p_o_n.shape[1]
+    for u in range(U):  # own air data, ground, buildings
+        i = e0 + u
+        x = st.x[i]
+        p_n, v_n, wind_n = sens.p_n[i], sens.v_n[i], st.wind_n[i]
+        for k in range(3):
+            p_n[k] = x[k]
+        quat_rotate_k(x[6:10], x[3:6], v_n)  # v_n = R_b^n v_b
+        Va, _, _ = air_data_k(x, wind_n, st.zero3[i], st.vr_b[i])
+        sens.Va[i] = Va
+        Va_f = max(Va, 1e-9)
+        for k in range(3):
+            vr = v_n[k] - wind_n[k]
+            sens.wind_n[i, k] = wind_n[k]
+            sens.vr_n[i, k] = vr
+            sens.x_w_n[i, k] = vr / Va_f
+        st.agl[i] = ground_k(
+            m, p_n, v_n, False, sens.p_g_n[i], sens.p_g_dot_n[i], st.normal[i]
+        )
+        for s in range(Kp):
+            for k in range(3):
+                sens.p_o_n[i, s, k] = p_n[k]
+                sens.p_o_dot_n[i, s, k] = 0.0
+            sens.obstacle_id[i, s] = -1
+            sens.is_uav[i, s] = False
+            sens.valid[i, s] = False
+            sens.in_box[i, s] = False
+        alive = st.alive[i]
+        if cp.has_buildings:
+            detect_k(
+                m, box, p_n, sens.x_w_n[i], v_n, st.det_index[i], st.det_p[i],
+                st.det_pd[i], st.det_d[i],
+            )  # fmt: skip
+            lb = gks.latch_id[i]
+            seen = False
+            for s in range(Kd):
+                b = st.det_index[i, s]
+                for k in range(3):
+                    sens.p_o_n[i, s, k] = st.det_p[i, s, k]
+                    sens.p_o_dot_n[i, s, k] = st.det_pd[i, s, k]
+                sens.obstacle_id[i, s] = b
+                ok = b >= 0 and alive
+                sens.valid[i, s] = ok
+                sens.in_box[i, s] = ok
+                seen = seen or b == lb
+            if alive and lb >= 0 and not gks.latch_is_uav[i] and not seen:
+                # the latched building, kept visible after it leaves the box
+                building_point_k(
+                    m, lb, p_n, v_n, sens.p_o_n[i, Kd], sens.p_o_dot_n[i, Kd]
+                )
+                sens.obstacle_id[i, Kd] = lb
+                sens.valid[i, Kd] = True
+    if cp.uav_k == 0:
+        return
+    s0 = Kd + 1
+    P, V = sens.p_n[e0 : e0 + U], sens.v_n[e0 : e0 + U]
+    XW, A = sens.x_w_n[e0 : e0 + U], st.alive[e0 : e0 + U]
+    for u in range(U):  # the other UAVs of the env, nearest first, the latched kept
+        i = e0 + u
+        detect_uavs_k(
+            P, V, XW, st.y_w[e0 : e0 + U], False, A, u, box, cp.r_uav, cp.proximity,
+            st.du_p[i], st.du_pd[i], st.du_d[i], st.du_c[i], st.du_in[i],
+            st.du_ok[i],
+        )  # fmt: skip
+        lat = gks.latch_id[i] if gks.latch_is_uav[i] else -1
+        for j in range(U):
+            st.du_used[i, j] = False
+        for s in range(cp.uav_k):
+            best, key_b = -1, math.inf
+            for j in range(U):
+                if st.du_used[i, j]:
+                    continue
+                key = st.du_c[i, j] if st.du_ok[i, j] else math.inf
+                if j == lat and st.du_ok[i, j]:
+                    key = -1.0
+                if best < 0 or key < key_b:
+                    best, key_b = j, key
+            st.du_used[i, best] = True
+            slot = s0 + s
+            sens.is_uav[i, slot] = True
+            if key_b < math.inf:
+                for k in range(3):
+                    sens.p_o_n[i, slot, k] = st.du_p[i, best, k]
+                    sens.p_o_dot_n[i, slot, k] = st.du_pd[i, best, k]
+                sens.obstacle_id[i, slot] = best
+                sens.valid[i, slot] = True
+                sens.in_box[i, slot] = True
+
+
+@kernel
+def _out_of_envelope(cp, x):
+    """A non-finite state, |v_b| > v_max or |w_nb_b| > w_max."""
+    for k in range(13):
+        if not math.isfinite(x[k]):
+            return True
+    v2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
+    w2 = x[10] * x[10] + x[11] * x[11] + x[12] * x[12]
+    return v2 > cp.v_max * cp.v_max or w2 > cp.w_max * cp.w_max
+
+
+@kernel
+def _env_run(
+    e, K, k0, clear_acc, mode, shadow, propagate, margins, cp, af, ap, aks, gp, codes,
+    slots, gks, gout, gvp, govks, ref, dp, wst, noise, pos, m, box, st, sens,
+    residuals, Vd, q_cmd, w_cmd, w_dot_cmd, surfaces,
+):  # fmt: skip
+    """K substeps of env e (see the module docstring for one substep); k0: index of
+    the first one in the command (attitude propagation); clear_acc: start the
+    StepSummary accumulators anew."""
+    U, dt = cp.n_uavs, cp.dt
+    e0 = e * U
+    if clear_acc:
+        for u in range(U):
+            i = e0 + u
+            st.acc_crashed[i] = False
+            st.acc_arrived[i] = False
+            st.acc_margin[i] = 0.0
+    for kk in range(K):
+        k = k0 + kk
+        # guidance -> governor -> autopilot -> RK4, per UAV
+        for u in range(U):
+            i = e0 + u
+            x, d = st.x[i], st.delta_cmd[i]
+            if mode == _MODE_GUIDANCE or shadow:
+                # the shadow describes the baseline: no residuals, its own speed
+                base = mode == _MODE_GUIDANCE
+                guidance_step_k(
+                    gp, codes, slots, sens, i, dt, gks,
+                    residuals[i] if base else st.zero_res[i], Vd[i] if base else gp.Vd,
+                    gout,
+                )  # fmt: skip
+                governor_step_k(
+                    gvp, govks, i, dt, sens.Va[i], sens.x_w_n[i], gout.q_nd[i],
+                    gout.w_nd_d[i], gout.w_nd_d_dot[i], ref,
+                )  # fmt: skip
+            else:
+                guidance_waypoint_k(gks, i, sens.p_n[i], gout)
+            new_arr = gks.arrived[i] and st.alive[i]
+            if mode == _MODE_GUIDANCE:
+                autopilot_step_k(
+                    ap, aks, i, x, st.wind_n[i], ref.q_nr[i], ref.w_nr_r[i],
+                    ref.w_nr_r_dot[i], gout.Vd[i], 0.0, dt, d,
+                )  # fmt: skip
+            elif mode == _MODE_SURFACES:
+                for j in range(3):
+                    d[j] = min(max(surfaces[i, j], -cp.delta_max), cp.delta_max)
+                d[3] = min(max(surfaces[i, 3], 0.0), 1.0)
+            else:
+                q = st.q_cmd_k[i]
+                if propagate:  # q_k = q_cmd (x) exp(w_cmd k dt), normalised
+                    for j in range(3):
+                        st.rv[i, j] = w_cmd[i, j] * (k * dt)
+                    quat_from_rotvec_k(st.rv[i], q)
+                    quat_multiply_k(q_cmd[i], q, q)
+                    quat_normalize_k(q, q)
+                else:
+                    for j in range(4):
+                        q[j] = q_cmd[i, j]
+                autopilot_step_k(
+                    ap, aks, i, x, st.wind_n[i], q, w_cmd[i], w_dot_cmd[i], Vd[i], 0.0,
+                    dt, d,
+                )  # fmt: skip
+            live = st.alive[i] and not new_arr  # dead and newly arrived: frozen
+            st.new_arr[i] = new_arr
+            st.live[i] = live
+            st.out_env[i] = False
+            for j in range(13):
+                st.x_prev[i, j] = x[j]
+            if live:
+                rk4_step_k(af, st.x_prev[i], d, st.wind_n[i], st.zero3[i], dt,
+                           st.rk4_work[i], x)  # fmt: skip
+                if _out_of_envelope(cp, x):
+                    st.out_env[i] = True
+                    for j in range(13):
+                        x[j] = st.x_prev[i, j]
+        # events of the env: swept collisions, arrivals, the envelope
+        sl = slice(e0, e0 + U)
+        collisions_k(
+            m, st.x_prev[sl, 0:3], st.x[sl, 0:3], st.live[sl], cp.dmin,
+            cp.uav_collisions, st.col_kind[sl], st.col_other[sl], st.col_t[sl],
+            st.col_p[sl],
+        )  # fmt: skip
+        t_env = st.steps[e] * dt
+        for u in range(U):
+            i = e0 + u
+            live = st.live[i]
+            crashed = live and st.col_kind[i] != COLLISION_NONE
+            if crashed:
+                st.kind[i] = st.col_kind[i]
+                st.other[i] = st.col_other[i]
+                st.t_hit[i] = t_env + st.col_t[i] * dt
+                for j in range(3):
+                    st.x[i, j] = st.col_p[i, j]
+            elif live and st.out_env[i]:
+                crashed = True
+                st.kind[i] = CRASH_ENVELOPE
+                st.other[i] = -1
+                st.t_hit[i] = t_env + dt
+            st.alive[i] = live and not crashed
+            st.arrived[i] = st.arrived[i] or st.new_arr[i]
+            st.crashed_now[i] = crashed
+            st.arrived_now[i] = st.new_arr[i]
+            keep = st.alive[i] or crashed
+            for j in range(4):
+                st.delta[i, j] = st.delta_cmd[i, j] if keep else 0.0
+        st.steps[e] += 1
+        # wind for the next substep, with a low-passed airspeed
+        for u in range(U):
+            i = e0 + u
+            st.Va_s[i] = st.Va_s[i] + cp.va_alpha * (sens.Va[i] - st.Va_s[i])
+            h = max(height_above_ground_k(m, st.x[i, 0:3]), 0.0)
+            if dp.turbulence:
+                dryden_update_k(dp, wst, i, dt, h, st.Va_s[i])
+                dryden_advance_k(wst, i, noise[i, pos[i]])
+                pos[i] += 1
+            dryden_wind_out_k(dp, wst, i, st.wind_n[i])
+        _sense_env(cp, m, box, gks, st, sens, e)
+        for u in range(U):
+            i = e0 + u
+            st.acc_crashed[i] = st.acc_crashed[i] or st.crashed_now[i]
+            st.acc_arrived[i] = st.acc_arrived[i] or st.arrived_now[i]
+            if margins[0] > 0.0 and (st.alive[i] or st.crashed_now[i]):
+                wall = wall_clearance_k(m, st.x[i, 0:3])
+                if not math.isfinite(wall):
+                    wall = math.inf
+                d_uav = min_uav_distance_k(st.x[sl, 0:3], st.alive[sl], u)
+                viol = (
+                    max(0.0, 1.0 - wall / margins[0])
+                    + max(0.0, 1.0 - st.agl[i] / margins[1])
+                    + max(0.0, 1.0 - d_uav / margins[2])
+                )
+                st.acc_margin[i] += viol * dt
+
+
+@kernel
+def _run_envs(
+    e_start, e_stop, K, k0, clear_acc, mode, shadow, propagate, margins, cp, af, ap,
+    aks, gp, codes, slots, gks, gout, gvp, govks, ref, dp, wst, noise, pos, m, box, st,
+    sens, residuals, Vd, q_cmd, w_cmd, w_dot_cmd, surfaces,
+):  # fmt: skip
+    """K substeps of envs [e_start, e_stop), one after the other."""
+    for e in range(e_start, e_stop):
+        _env_run(
+            e, K, k0, clear_acc, mode, shadow, propagate, margins, cp, af, ap, aks, gp,
+            codes, slots, gks, gout, gvp, govks, ref, dp, wst, noise, pos, m, box, st,
+            sens, residuals, Vd, q_cmd, w_cmd, w_dot_cmd, surfaces,
+        )  # fmt: skip
+
+
+@kernel
+def _sense_envs(e_start, e_stop, cp, m, box, gks, st, sens):
+    for e in range(e_start, e_stop):
+        _sense_env(cp, m, box, gks, st, sens, e)
+
+
+_POOL: ThreadPoolExecutor | None = None
+
+
+def n_threads() -> int:
+    """Threads the driver uses: ``NUMBA_NUM_THREADS`` (default: the CPU count)."""
+    return max(1, int(numba.config.NUMBA_NUM_THREADS))
+
+
+def _over_envs(fn: Any, E: int, *args: Any) -> None:
+    """``fn(e_start, e_stop, *args)`` over contiguous blocks of the E envs, one block
+    per thread (the kernels release the GIL). Env e runs in one thread, in a fixed
+    order, and shares no mutable state with the others: its result does not depend
+    on the thread count or on the batch."""
+    global _POOL
+    T = min(n_threads(), E)
+    if T <= 1 or E < 4:
+        fn(0, E, *args)
+        return
+    if _POOL is None or _POOL._max_workers < T:  # noqa: SLF001
+        _POOL = ThreadPoolExecutor(max_workers=T, thread_name_prefix="uav-core")
+    cuts = [E * t // T for t in range(T + 1)]
+    futs = [_POOL.submit(fn, cuts[t], cuts[t + 1], *args) for t in range(1, T)]
+    fn(cuts[0], cuts[1], *args)
+    for f in futs:
+        f.result()
 
 
 def _seed_sequence(s: Any) -> np.random.SeedSequence:
@@ -229,17 +683,19 @@ def _seed_sequence(s: Any) -> np.random.SeedSequence:
     raise ValueError(f"seeds must be non-negative ints or SeedSequence, got {s!r}")
 
 
+_NO_MARGINS = np.zeros(3)
+
+
 class Simulator:
-    """E envs x U UAVs, one batched closed loop (see the module docstring).
+    """E envs x U UAVs, one compiled closed loop (see the module docstring).
 
     Args:
         world: the city (shared by all envs).
         n_envs: E.
         n_uavs: U per env.
         config: :class:`SimConfig` (default if None).
-        profile: accumulate per-part wall times in ``self.profile`` (a little slower).
 
-    Call :meth:`reset` (all envs) before :meth:`substep`.
+    Call :meth:`reset` (all envs) before :meth:`substep` / :meth:`run`.
     """
 
     def __init__(
@@ -248,8 +704,6 @@ class Simulator:
         n_envs: int,
         n_uavs: int,
         config: SimConfig | None = None,
-        *,
-        profile: bool = False,
     ) -> None:
         if not isinstance(world, UrbanMap):
             raise ValueError("world must be an UrbanMap")
@@ -263,35 +717,55 @@ class Simulator:
         self.n_envs, self.n_uavs = E, U = int(n_envs), int(n_uavs)
         self.n = n = E * U
         self.dt = float(cfg.dt)
+        gc = cfg.guidance
         self._box = cfg.detection_box
         self._k_uav = min(cfg.uav_k, U - 1)
-        self._has_buildings = world.n_buildings > 0
-        self.guidance = SubsumptionGuidance(cfg.guidance, n, cfg.layers)
-        self.governor = ReferenceGovernor(cfg.guidance, n)
+        self.guidance = SubsumptionGuidance(gc, n, cfg.layers)
+        self.governor = ReferenceGovernor(gc, n)
         self.autopilot = Autopilot(cfg.airframe, n, cfg.autopilot)
         self.wind: Wind | None = None
         try:
-            self._dt_trim = float(fw.trim(cfg.airframe, cfg.guidance.Vd).delta[3])
+            self._dt_trim = float(fw.trim(cfg.airframe, gc.Vd).delta[3])
         except ValueError:
             self._dt_trim = 0.5
-        self.profile = SimProfile() if profile else None
+        self._cp = CoreParams(
+            n_uavs=U,
+            dt=self.dt,
+            detect_k=int(cfg.detect_k),
+            uav_k=int(self._k_uav),
+            has_buildings=world.n_buildings > 0,
+            r_uav=float(gc.r_uav),
+            proximity=float(
+                gc.uav_sense_range if gc.uav_activation == "cpa" else gc.uav_proximity
+            ),
+            dmin=2.0 * float(cfg.r_uav_collision),
+            uav_collisions=bool(cfg.uav_collisions and U > 1),
+            va_alpha=self.dt / (cfg.wind_va_tau + self.dt),
+            delta_max=float(cfg.airframe.delta_max),
+            v_max=ENVELOPE_V_MAX,
+            w_max=ENVELOPE_W_MAX,
+        )
+        self._af = cfg.airframe.params
+        R = self.n_residual_slots
+        self._st = _core_state(E, U, int(cfg.detect_k), R)
+        self._st.Va_s[:] = gc.Vd
+        self._st.wind_n[:] = np.asarray(cfg.mean_wind_n)
+        self._sens = _sensors(n, self.n_candidates)
+        self._gout = GuidanceKernelOut.empty(n, len(self.layers))
+        self._ref = Reference.empty(n)
+        self._has_out = False  # guidance_out / reference describe the last substep
+        self._zeros = {
+            "res": np.zeros((n, R, 3)),
+            "n": np.zeros(n),
+            "n4": np.zeros((n, 4)),
+            "n3": np.zeros((n, 3)),
+        }
         self._is_reset = False
-        # state
-        self._x = np.zeros((n, 13))
-        self._x[:, 6] = 1.0
-        self._steps = np.zeros(E, np.int64)
-        self._alive = np.zeros(n, bool)
-        self._arrived = np.zeros(n, bool)
-        self._kind = np.zeros(n, np.int8)
-        self._other = np.full(n, -1, np.int64)
-        self._t_hit = np.full(n, np.nan)
-        self._events = SubstepEvents(np.zeros(n, bool), np.zeros(n, bool))
-        self._Va_s = np.full(n, cfg.guidance.Vd)
-        self._wind_n = np.broadcast_to(np.asarray(cfg.mean_wind_n), (n, 3)).copy()
-        self._delta = np.zeros((n, 4))
-        self._guid_out: GuidanceOutput | None = None
-        self._ref: Reference | None = None
         self._lazy: dict[str, Any] = {}
+        #: optional callable run after every substep (recording): :meth:`run` then
+        #: makes one compiled call per substep instead of one per call (slower), and
+        #: every property describes the substep just done when it is called
+        self.substep_hook: Any = None
 
     # ------------------------------------------------------------------ properties
     @property
@@ -314,7 +788,8 @@ class Simulator:
         """K' = obstacle candidate slots per aircraft given to guidance."""
         return self.config.detect_k + 1 + self._k_uav
 
-    def _ro(self, a: NDArray) -> NDArray:
+    @staticmethod
+    def _ro(a: NDArray) -> NDArray:
         v = a.view()
         v.setflags(write=False)
         return v
@@ -322,87 +797,94 @@ class Simulator:
     @property
     def x(self) -> FloatArray:
         """(n, 13) state ``[p_n, v_b, q_nb, w_nb_b]`` (read-only view)."""
-        return self._ro(self._x)
+        return self._ro(self._st.x)
 
     @property
     def t(self) -> FloatArray:
         """(E,) sim time of each env since its reset [s]."""
-        return self._steps * self.dt
+        return self._st.steps * self.dt
 
     @property
     def steps(self) -> IntArray:
         """(E,) substeps of each env since its reset."""
-        return self._ro(self._steps)
+        return self._ro(self._st.steps)
 
     @property
     def alive(self) -> BoolArray:
         """(n,) bool, neither crashed nor arrived."""
-        return self._ro(self._alive)
+        return self._ro(self._st.alive)
 
     @property
     def arrived(self) -> BoolArray:
         """(n,) bool, reached the final waypoint (then frozen)."""
-        return self._ro(self._arrived)
+        return self._ro(self._st.arrived)
 
     @property
     def crashed(self) -> BoolArray:
-        """(n,) bool, collided (``collision_kind != COLLISION_NONE``)."""
-        return self._kind != COLLISION_NONE
+        """(n,) bool, crashed (``collision_kind != COLLISION_NONE``)."""
+        return self._st.kind != COLLISION_NONE
 
     @property
     def collision_kind(self) -> NDArray[np.int8]:
-        """(n,) int8 ``world.COLLISION_*`` of the first collision (0: none)."""
-        return self._ro(self._kind)
+        """(n,) int8 ``world.COLLISION_*`` of the first collision, or
+        :data:`CRASH_ENVELOPE` (0: none); names in :data:`CRASH_NAMES`."""
+        return self._ro(self._st.kind)
 
     @property
     def collision_other(self) -> IntArray:
         """(n,) building index, or the other UAV's index **within its env** (u), -1."""
-        return self._ro(self._other)
+        return self._ro(self._st.other)
 
     @property
     def collision_time(self) -> FloatArray:
         """(n,) env time of the collision [s] (NaN if none)."""
-        return self._ro(self._t_hit)
+        return self._ro(self._st.t_hit)
 
     @property
     def events_this_substep(self) -> SubstepEvents:
         """Newly crashed / newly arrived masks of the last substep (or reset: none)."""
-        return self._events
+        if "ev" not in self._lazy:
+            st = self._st
+            ev = SubstepEvents(st.crashed_now.copy(), st.arrived_now.copy())
+            self._lazy["ev"] = ev
+        return self._lazy["ev"]
 
     @property
     def wind_n(self) -> FloatArray:
         """(n, 3) total wind (mean + gust) at the current state, NED [m/s]; it is the
         wind held over the next substep."""
-        return self._ro(self._wind_n)
+        return self._ro(self._st.wind_n)
 
     @property
     def air(self) -> fw.AirData:
         """Air data of the current state in the current wind."""
-        return self._sens["air"]
+        if "air" not in self._lazy:
+            self._lazy["air"] = fw.air_data(self._st.x, self._st.wind_n)
+        return self._lazy["air"]
 
     @property
     def v_n(self) -> FloatArray:
         """(n, 3) ground velocity in NED [m/s]."""
-        return self._sens["v_n"]
+        return self._ro(self._sens.v_n)
 
     @property
     def q_nw(self) -> FloatArray:
         """(n, 4) wind-frame attitude (rotates w into n)."""
         if "q_nw" not in self._lazy:
-            self._lazy["q_nw"], _ = fw.wind_frame(self._x, self._wind_n)
+            self._lazy["q_nw"], _ = fw.wind_frame(self._st.x, self._st.wind_n)
         return self._lazy["q_nw"]
 
     @property
     def agl(self) -> FloatArray:
         """(n,) height above the ground directly below [m]."""
-        return self._sens["agl"]
+        return self._ro(self._st.agl)
 
     @property
     def wall_clearance(self) -> FloatArray:
         """(n,) horizontal distance to the closest real wall of a building rising above
         the aircraft (PHYSICS §7.3) [m]; negative inside, inf if none."""
         if "wall" not in self._lazy:
-            self._lazy["wall"] = self.world.wall_clearance(self._x[:, 0:3])
+            self._lazy["wall"] = self.world.wall_clearance(self._st.x[:, 0:3])
         return self._lazy["wall"]
 
     @property
@@ -412,7 +894,7 @@ class Simulator:
         if "uavd" not in self._lazy:
             E, U = self.n_envs, self.n_uavs
             d = self.world.min_uav_distance(
-                self._x[:, 0:3].reshape(E, U, 3), self._alive.reshape(E, U)
+                self._st.x[:, 0:3].reshape(E, U, 3), self._st.alive.reshape(E, U)
             )
             self._lazy["uavd"] = d.reshape(self.n)
         return self._lazy["uavd"]
@@ -421,19 +903,19 @@ class Simulator:
     def obstacle(self) -> Obstacle:
         """Closest valid obstacle candidate of the current state (:class:`Obstacle`)."""
         if "obst" not in self._lazy:
-            inp = self._sens["inp"]
-            rel = inp.p_o_n - inp.p_n[:, None, :]
+            s = self._sens
+            rel = s.p_o_n - s.p_n[:, None, :]
             d = np.hypot(rel[..., 0], rel[..., 1])
-            d = np.where(inp.valid, d, np.inf)
+            d = np.where(s.valid, d, np.inf)
             j = np.argmin(d, axis=1)
             r = np.arange(self.n)
             dj = d[r, j]
             ok = np.isfinite(dj)
             self._lazy["obst"] = Obstacle(
-                np.where(ok[:, None], inp.p_o_n[r, j], inp.p_n),
+                np.where(ok[:, None], s.p_o_n[r, j], s.p_n),
                 dj,
-                np.where(ok, inp.obstacle_id[r, j], -1),
-                np.where(ok, inp.is_uav[r, j], False),
+                np.where(ok, s.obstacle_id[r, j], -1),
+                np.where(ok, s.is_uav[r, j], False),
                 ok,
             )
         return self._lazy["obst"]
@@ -441,34 +923,64 @@ class Simulator:
     @property
     def sensors(self) -> GuidanceInput:
         """The sensor arrays of the current state, as given to the next guidance step
-        (obstacle candidates ``(n, K', ...)``, see :attr:`n_candidates`)."""
-        return self._sens["inp"]
+        (obstacle candidates ``(n, K', ...)``, see :attr:`n_candidates`; copies)."""
+        if "inp" not in self._lazy:
+            s = self._sens
+            self._lazy["inp"] = GuidanceInput(
+                dt=self.dt, **{f: getattr(s, f).copy() for f in Sensors._fields}
+            )
+        return self._lazy["inp"]
 
     @property
     def guidance_out(self) -> GuidanceOutput | None:
         """Guidance output of the last substep (None before it, or in the ``q_cmd`` /
-        ``surfaces`` paths)."""
-        return self._guid_out
+        ``surfaces`` paths without ``shadow``; copies)."""
+        if not self._has_out:
+            return None
+        if "gout" not in self._lazy:
+            g = self._gout
+            self._lazy["gout"] = GuidanceOutput(
+                q_nd=g.q_nd.copy(),
+                w_nd_d=g.w_nd_d.copy(),
+                w_nd_d_dot=g.w_nd_d_dot.copy(),
+                Vd=g.Vd.copy(),
+                activity=g.activity.copy(),
+                arrived=g.arrived.copy(),
+                wp_index=g.wp_index.copy(),
+                p_wp_n=g.p_wp_n.copy(),
+                collision_id=g.collision_id.copy(),
+                collision_is_uav=g.collision_is_uav.copy(),
+                collision_sign=g.collision_sign.copy(),
+                layers=self.layers,
+                q_frames=g.q_frames.copy(),
+                w_frames=g.w_frames.copy(),
+            )
+        return self._lazy["gout"]
 
     @property
     def reference(self) -> Reference | None:
         """Governor output of the last substep (None before it / when bypassed)."""
-        return self._ref
+        if not self._has_out:
+            return None
+        if "ref" not in self._lazy:
+            self._lazy["ref"] = Reference(*(a.copy() for a in self._ref))
+        return self._lazy["ref"]
 
     @property
     def delta(self) -> FloatArray:
         """(n, 4) controls applied in the last substep."""
-        return self._ro(self._delta)
+        return self._ro(self._st.delta)
 
     @property
     def wp_index(self) -> IntArray:
         """(n,) current waypoint index."""
-        return self.guidance.state.waypoint.index.copy()
+        return self.guidance.kstate.wp_index.copy()
 
     @property
     def p_wp_n(self) -> FloatArray:
         """(n, 3) current waypoint [m]."""
-        return waypoint_target(self.guidance.state.waypoint)
+        ks = self.guidance.kstate
+        return ks.waypoints_n[np.arange(self.n), ks.wp_index].copy()
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -501,7 +1013,7 @@ class Simulator:
                 step counters keep running. Each reset env's seed is spawned into U
                 streams as usual and the masked UAVs take theirs.
         """
-        cfg, E, U, n = self.config, self.n_envs, self.n_uavs, self.n
+        cfg, E, U, n, st = self.config, self.n_envs, self.n_uavs, self.n, self._st
         emask = (
             np.ones(E, bool) if env_mask is None else np.asarray(env_mask, bool)
         ).reshape(-1)
@@ -552,26 +1064,26 @@ class Simulator:
             count = np.asarray(count, np.int64).reshape(n)
 
         # state
-        x0f = x0.reshape(n, 13)
+        x0f = x0.reshape(n, 13).copy()
         q = x0f[:, 6:10]
-        x0f = x0f.copy()
         x0f[:, 6:10] = q / np.linalg.norm(q, axis=1, keepdims=True)
-        self._x = np.where(amask[:, None], x0f, self._x)
+        st.x[amask] = x0f[amask]
         if uav_mask is None:
-            self._steps[envs] = 0
-        self._alive[amask] = True
-        self._arrived[amask] = False
-        self._kind[amask] = COLLISION_NONE
-        self._other[amask] = -1
-        self._t_hit[amask] = np.nan
-        self._delta[amask] = 0.0
-        self._delta[amask, 3] = self._dt_trim
-        self._events = SubstepEvents(np.zeros(n, bool), np.zeros(n, bool))
+            st.steps[envs] = 0
+        st.alive[amask] = True
+        st.arrived[amask] = False
+        st.kind[amask] = COLLISION_NONE
+        st.other[amask] = -1
+        st.t_hit[amask] = np.nan
+        st.delta[amask] = 0.0
+        st.delta[amask, 3] = self._dt_trim
+        st.crashed_now[:] = False
+        st.arrived_now[:] = False
 
         # controllers
         mask_arg = None if amask.all() else amask
         if mask_arg is None:  # nothing of the last episode's guidance stays visible
-            self._guid_out = self._ref = None
+            self._has_out = False
         self.guidance.set_waypoints(wp, R_sw=R_sw, count=count, mask=mask_arg)
         self.guidance.reset(mask_arg)
         self.governor.reset(mask_arg)
@@ -587,121 +1099,40 @@ class Simulator:
             ]
         # airspeed for the stationary start and the low-pass: in the mean wind
         mean = np.asarray(cfg.mean_wind_n)
-        Va0 = fw.air_data(self._x, mean).Va
-        h0 = self.world.height_above_ground(self._x[:, 0:3])
-        self._Va_s = np.where(amask, Va0, self._Va_s)
+        Va0 = fw.air_data(st.x, mean).Va
+        h0 = self.world.height_above_ground(st.x[:, 0:3])
+        st.Va_s[amask] = Va0[amask]
         turb = cfg.dryden.turbulence
         if self.wind is None:
             self.wind = Wind(n, mean, cfg.dryden, rngs if turb else None)
-            w = self.wind.reset(h=np.maximum(h0, 0.0), Va=self._Va_s)
+            w = self.wind.reset(h=np.maximum(h0, 0.0), Va=st.Va_s)
         else:
             w = self.wind.reset(
                 h=np.maximum(h0, 0.0),
-                Va=self._Va_s,
+                Va=st.Va_s,
                 mask=amask,
                 rngs=rngs if turb else None,
             )
-        self._wind_n = np.where(amask[:, None], w, self._wind_n)
+        st.wind_n[amask] = w[amask]
         self._is_reset = True
         self._sense()
 
-    # ------------------------------------------------------------------ sensing
     def _sense(self) -> None:
-        """Sensors of the current state: air data, ground, obstacle candidates."""
-        cfg, gc = self.config, self.config.guidance
-        E, U, n = self.n_envs, self.n_uavs, self.n
-        x, wind_n, alive = self._x, self._wind_n, self._alive
-        p_n = x[:, 0:3]
-        v_n = _stack(_qrot(_cols(x[:, 6:10]), _cols(x[:, 3:6])))  # quat_rotate
-        air = fw.air_data(x, wind_n)
-        vr_n = v_n - wind_n
-        x_w_n = vr_n / np.maximum(air.Va, 1e-9)[:, None]
-        gnd = self.world.ground(p_n, v_n)
-
-        K = cfg.detect_k
-        Kp = self.n_candidates
-        p_o = np.empty((n, Kp, 3))
-        p_o_dot = np.zeros((n, Kp, 3))
-        ids = np.full((n, Kp), -1, np.int64)
-        is_uav = np.zeros((n, Kp), bool)
-        valid = np.zeros((n, Kp), bool)
-        p_o[:] = p_n[:, None, :]
-        latch = self.guidance.state.collision
-        if self._has_buildings:
-            det = self.world.detect(p_n, x_w_n, self._box, v_n, k=K)
-            p_o[:, :K] = det.p_o_n
-            p_o_dot[:, :K] = det.p_o_dot_n
-            ids[:, :K] = det.index
-            valid[:, :K] = det.valid & alive[:, None]
-            # the latched building, kept visible after it leaves the box
-            lb = latch.obstacle_id
-            need = alive & (lb >= 0) & ~latch.is_uav
-            if need.any():
-                need &= ~np.any(det.index == lb[:, None], axis=1)
-            rows = np.flatnonzero(need)
-            if rows.size:
-                pp, pd, _ = self.world.building_points(p_n[rows], lb[rows], v_n[rows])
-                p_o[rows, K] = pp
-                p_o_dot[rows, K] = pd
-                ids[rows, K] = lb[rows]
-                valid[rows, K] = True
-        if self._k_uav:
-            ku, s0 = self._k_uav, K + 1
-            det_u = self.world.detect_uavs(
-                p_n.reshape(E, U, 3),
-                v_n.reshape(E, U, 3),
-                x_w_n.reshape(E, U, 3),
-                alive=alive.reshape(E, U),
-                box=self._box,
-                r_uav=gc.r_uav,
-                proximity=(
-                    gc.uav_sense_range
-                    if gc.uav_activation == "cpa"
-                    else gc.uav_proximity
-                ),
-            )
-            uv = det_u.valid.reshape(n, U)
-            key = np.where(uv, det_u.centre_distance.reshape(n, U), np.inf)
-            lat_u = latch.is_uav & (latch.obstacle_id >= 0)
-            is_lat = (np.arange(U)[None, :] == latch.obstacle_id[:, None]) & lat_u[
-                :, None
-            ]
-            key = np.where(is_lat & uv, -1.0, key)
-            sel = np.argsort(key, axis=1, kind="stable")[:, :ku]  # (n, ku)
-            ok = np.take_along_axis(np.isfinite(key), sel, axis=1)
-            r = np.arange(n)[:, None]
-            po = det_u.p_o_n.reshape(n, U, 3)[r, sel]
-            pod = det_u.p_o_dot_n.reshape(n, U, 3)[r, sel]
-            p_o[:, s0:] = np.where(ok[..., None], po, p_n[:, None, :])
-            p_o_dot[:, s0:] = np.where(ok[..., None], pod, 0.0)
-            ids[:, s0:] = np.where(ok, sel, -1)
-            is_uav[:, s0:] = True
-            valid[:, s0:] = ok
-        # in the box: the detected slots, not the latched building's extra slot
-        in_box = valid.copy()
-        if self._has_buildings:
-            in_box[:, K] = False
-        inp = GuidanceInput(
-            p_n=p_n,
-            v_n=v_n,
-            Va=air.Va,
-            x_w_n=x_w_n,
-            dt=self.dt,
-            wind_n=wind_n,
-            vr_n=vr_n,
-            p_o_n=p_o,
-            p_o_dot_n=p_o_dot,
-            obstacle_id=ids,
-            is_uav=is_uav,
-            valid=valid,
-            in_box=in_box,
-            p_g_n=gnd.p_g_n,
-            p_g_dot_n=gnd.p_g_dot_n,
-        )
-        self._sens = {"inp": inp, "air": air, "v_n": v_n, "agl": gnd.h_agl}
+        """Sensors of the current state (reset, and tests that set the state)."""
+        st = self._st
         self._lazy = {}
+        _over_envs(
+            _sense_envs,
+            self.n_envs,
+            self._cp,
+            self.world.arrays,
+            self._box.params,
+            self.guidance.kstate,
+            st,
+            self._sens,
+        )
 
-    # ------------------------------------------------------------------ substep
+    # ------------------------------------------------------------------ stepping
     def substep(
         self,
         residuals: ArrayLike | None = None,
@@ -731,109 +1162,120 @@ class Simulator:
         latch), so that ``guidance_out`` and ``reference`` describe what the baseline
         would do; otherwise they are None on those paths.
         """
+        self.run(1, residuals=residuals, q_cmd=q_cmd, Vd=Vd, surfaces=surfaces,
+                 shadow=shadow)  # fmt: skip
+
+    def run(
+        self,
+        steps: int,
+        residuals: ArrayLike | None = None,
+        q_cmd: Any = None,
+        Vd: ArrayLike | None = None,
+        surfaces: ArrayLike | None = None,
+        shadow: bool = False,
+        *,
+        propagate: bool = False,
+        margins: tuple[float, float, float] | None = None,
+    ) -> StepSummary:
+        """``steps`` substeps with the same controls, in one compiled call.
+
+        Args: as :meth:`substep`, plus
+            propagate: with ``q_cmd``, substep k of the call flies
+                ``q (x) exp(w k dt)`` (the attitude command carried along by its rate
+                feed-forward) instead of ``q`` itself.
+            margins: ``(wall, agl, uav)`` clearance margins [m] for
+                :attr:`StepSummary.margin`; None: no margin integral.
+
+        Returns:
+            :class:`StepSummary` of the call.
+        """
         if not self._is_reset:
             raise RuntimeError("Simulator.substep called before reset")
         if sum(a is not None for a in (residuals, q_cmd, surfaces)) > 1:
             raise ValueError("give at most one of residuals, q_cmd, surfaces")
-        prof = self.profile
-        tic = _Timer(prof)
-        cfg, n, dt = self.config, self.n, self.dt
-        inp: GuidanceInput = self._sens["inp"]
-        x0 = self._x
+        K = int(steps)
+        if K < 1:
+            raise ValueError(f"steps must be >= 1, got {steps!r}")
+        cfg, n, z = self.config, self.n, self._zeros
         Vd_arr = None if Vd is None else self._as_n(Vd, "Vd")
-        tic("world")
-
-        # guidance -> governor -> autopilot
-        baseline = surfaces is None and q_cmd is None
-        if baseline or shadow:
-            # the shadow describes the baseline: no residuals, its own speed
-            out = self.guidance(
-                inp, residuals if baseline else None, Vd_arr if baseline else None
-            )
-            tic("guidance")
-            ref = self.governor(out, inp)
-            tic("governor")
-            new_arr = out.arrived & self._alive
-            self._guid_out, self._ref = out, ref
-        else:
-            st = self.guidance.state
-            wps = waypoint_switch(st.waypoint, inp.p_n)
-            self.guidance.state = st._replace(waypoint=wps)
-            new_arr = wps.arrived & self._alive
-            self._guid_out = self._ref = None
-            tic("guidance")
-        if baseline:
-            delta = self.autopilot(
-                x0, self._wind_n, ref.q_nr, ref.w_nr_r, ref.w_nr_r_dot, out.Vd, dt
-            )
-            tic("autopilot")
-        else:
-            if surfaces is not None:
-                d = np.asarray(surfaces, np.float64)
-                if d.shape != (n, 4) or not np.all(np.isfinite(d)):
-                    raise ValueError(f"surfaces must be finite with shape ({n}, 4)")
-                dm = cfg.airframe.delta_max
-                delta = np.concatenate(
-                    (np.clip(d[:, :3], -dm, dm), np.clip(d[:, 3:], 0.0, 1.0)), axis=1
-                )
+        res, qc, wc, wdc, surf = z["res"], z["n4"], z["n3"], z["n3"], z["n4"]
+        if surfaces is not None:
+            mode = _MODE_SURFACES
+            surf = np.asarray(surfaces, np.float64)
+            if surf.shape != (n, 4) or not np.all(np.isfinite(surf)):
+                raise ValueError(f"surfaces must be finite with shape ({n}, 4)")
+            surf = np.ascontiguousarray(surf)
+        elif q_cmd is not None:
+            mode = _MODE_ATTITUDE
+            if hasattr(q_cmd, "w_dot"):
+                qc, wc, wdc = q_cmd.q, q_cmd.w, q_cmd.w_dot
             else:
-                if hasattr(q_cmd, "w_dot"):
-                    qc, wc, wdc = q_cmd.q, q_cmd.w, q_cmd.w_dot
-                else:
-                    qc, wc, wdc = q_cmd
-                qc = np.asarray(qc, np.float64)
+                qc, wc, wdc = q_cmd
+            qc = self._rows(qc, 4, "q_cmd q")
+            wc, wdc = self._rows(wc, 3, "q_cmd w"), self._rows(wdc, 3, "q_cmd w_dot")
+            if not propagate:
                 qc = qc / np.linalg.norm(qc, axis=-1, keepdims=True)
-                Vq = cfg.guidance.Vd if Vd_arr is None else Vd_arr
-                delta = self.autopilot(x0, self._wind_n, qc, wc, wdc, Vq, dt)
-            tic("autopilot")
-
-        # dynamics; dead and newly arrived aircraft are frozen
-        live = self._alive & ~new_arr
-        x1 = fw.step(cfg.airframe, x0, delta, self._wind_n, dt)
-        x1 = np.where(live[:, None], x1, x0)
-        tic("dynamics")
-
-        # events
-        E, U = self.n_envs, self.n_uavs
-        col = self.world.collisions(
-            x0[:, 0:3].reshape(E, U, 3),
-            x1[:, 0:3].reshape(E, U, 3),
-            live.reshape(E, U),
-            cfg.r_uav_collision,
-            uavs=cfg.uav_collisions and U > 1,
+        else:
+            mode = _MODE_GUIDANCE
+            if residuals is not None:
+                res = self._residuals(residuals)
+        if Vd_arr is None:
+            Vd_arr = np.full(n, cfg.guidance.Vd)
+        shadow = bool(shadow) and mode != _MODE_GUIDANCE
+        marg = (
+            _NO_MARGINS
+            if margins is None
+            else np.asarray([float(v) for v in margins], np.float64)
         )
-        kind = col.kind.reshape(n)
-        crashed = (kind != COLLISION_NONE) & live
-        if crashed.any():
-            self._kind = np.where(crashed, kind, self._kind).astype(np.int8)
-            self._other = np.where(crashed, col.other.reshape(n), self._other)
-            t_env = np.repeat(self._steps * dt, U)
-            self._t_hit = np.where(crashed, t_env + col.t.reshape(n) * dt, self._t_hit)
-            x1 = x1.copy() if x1 is x0 else x1
-            x1[crashed, 0:3] = col.p_hit_n.reshape(n, 3)[crashed]
-        self._alive = live & ~crashed
-        self._arrived = self._arrived | new_arr
-        self._events = SubstepEvents(crashed, new_arr)
-        self._delta = np.where(self._alive[:, None] | crashed[:, None], delta, 0.0)
-        self._x = x1
-        self._steps += 1
-        tic("events")
+        if marg.shape != (3,) or (margins is not None and not np.all(marg > 0)):
+            raise ValueError(f"margins must be 3 numbers > 0, got {margins!r}")
+        w = self.wind
+        g, gv, ap = self.guidance, self.governor, self.autopilot
+        hook = self.substep_hook
+        calls = [(0, K)] if hook is None else [(k, 1) for k in range(K)]
+        for k0, k_n in calls:
+            w.reserve(k_n)
+            _over_envs(
+                _run_envs, self.n_envs, k_n, k0, k0 == 0, mode, shadow,
+                bool(propagate), marg, self._cp, self._af, ap.params, ap.state,
+                g.params, g.codes, g.slots, g.kstate, self._gout, gv.params, gv.kstate,
+                self._ref, w.kernel_params, w.state, w.noise, w.noise_pos,
+                self.world.arrays, self._box.params, self._st, self._sens, res, Vd_arr,
+                qc, wc, wdc, surf,
+            )  # fmt: skip
+            if hook is not None:
+                self._has_out = mode == _MODE_GUIDANCE or shadow
+                self._lazy = {}
+                hook()
+        st = self._st
+        self._has_out = mode == _MODE_GUIDANCE or shadow
+        self._lazy = {}
+        return StepSummary(
+            st.acc_crashed.copy(), st.acc_arrived.copy(), st.acc_margin.copy()
+        )
 
-        # wind for the next substep, with a low-passed airspeed
-        a = dt / (cfg.wind_va_tau + dt)
-        self._Va_s = self._Va_s + a * (inp.Va - self._Va_s)
-        h = self.world.height_above_ground(x1[:, 0:3])
-        self._wind_n = self.wind.step(dt, np.maximum(h, 0.0), self._Va_s)
-        tic("wind")
-        self._sense()
-        tic("world")
-        if prof is not None:
-            prof.substeps += 1
+    def _rows(self, a: Any, k: int, name: str) -> FloatArray:
+        a = np.asarray(a, np.float64)
+        try:
+            a = np.ascontiguousarray(np.broadcast_to(a, (self.n, k)))
+        except ValueError:
+            raise ValueError(
+                f"{name} must have shape ({self.n}, {k}), got {a.shape}"
+            ) from None
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} has non-finite values")
+        return a
 
-    def run(self, steps: int, **controls: Any) -> None:
-        """``steps`` substeps with the same controls (tests, benchmarks)."""
-        for _ in range(int(steps)):
-            self.substep(**controls)
+    def _residuals(self, residuals: ArrayLike) -> FloatArray:
+        R, n = self.n_residual_slots, self.n
+        r = np.asarray(residuals, np.float64)
+        if R == 1 and r.shape == (n, 3):
+            r = r[:, None, :]
+        if r.shape != (n, R, 3):
+            raise ValueError(f"residuals must have shape ({n}, {R}, 3), got {r.shape}")
+        if not np.all(np.isfinite(r)):
+            raise ValueError("residuals have non-finite values")
+        return np.ascontiguousarray(r)
 
     def _as_n(self, v: ArrayLike, name: str) -> FloatArray:
         a = np.asarray(v, np.float64)
@@ -844,25 +1286,3 @@ class Simulator:
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{name} has non-finite values")
         return a
-
-
-class _Timer:
-    """Adds wall time since the previous call to ``profile.seconds[part]``."""
-
-    __slots__ = ("prof", "t")
-
-    def __init__(self, prof: SimProfile | None) -> None:
-        self.prof = prof
-        if prof is not None:
-            import time
-
-            self.t = time.perf_counter()
-
-    def __call__(self, part: str) -> None:
-        if self.prof is None:
-            return
-        import time
-
-        now = time.perf_counter()
-        self.prof.seconds[part] += now - self.t
-        self.t = now

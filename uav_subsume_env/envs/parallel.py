@@ -19,7 +19,6 @@ from .observation import (
     ObservationLayout,
     ObsSources,
     build_observations,
-    clearance_violation,
     make_layout,
     residual_commands,
     reward_terms,
@@ -31,7 +30,6 @@ from .scenario import Scenario, episode_streams, make_scenario
 __all__ = ["UavSubsumeParallelEnv", "parallel_env", "raw_env", "env"]
 
 FloatArray = NDArray[np.float64]
-_KIND_NAMES = {0: "none", 1: "ground", 2: "building", 3: "uav"}
 
 
 def _outward_f32(a: FloatArray, up: bool) -> NDArray[np.float32]:
@@ -420,7 +418,6 @@ class UavSubsumeParallelEnv(ParallelEnv):
             raise RuntimeError("step() called after the episode ended; call reset()")
         A, n_clip = self._stack_actions(actions)
         sc, sim = self.scenario, self.sim
-        U, dt = sc.n_uavs, sc.physics_dt
         mode = sc.action_mode
         Vd = None
         if mode == "residual":
@@ -448,33 +445,20 @@ class UavSubsumeParallelEnv(ParallelEnv):
         p_start = sim.x[:, 0:3].copy()
         wp_start = sim.p_wp_n
         idx_start = sim.wp_index
-        crashed = np.zeros(U, bool)
-        arrived = np.zeros(U, bool)
-        margin = np.zeros(U)
         rw = sc.rewards
-        for k in range(sc.substeps):
-            if mode == "residual":
-                sim.substep(residuals=res, Vd=Vd)
-            else:
-                if mode == "guidance":
-                    from uav_subsume_env.rotations import (
-                        quat_from_rotvec,
-                        quat_multiply,
-                    )
-
-                    qk = quat_multiply(q0, quat_from_rotvec(w_cmd * (k * dt)))
-                    q_cmd = (qk, w_cmd, np.zeros_like(w_cmd))
-                    sim.substep(q_cmd=q_cmd, Vd=Vd, shadow=True)
-                else:
-                    sim.substep(surfaces=A, shadow=True)
-            ev = sim.events_this_substep
-            crashed |= ev.crashed
-            arrived |= ev.arrived
-            alive = sim.alive
-            viol = clearance_violation(
-                sim.wall_clearance, sim.agl, sim.uav_distance, rw
-            )
-            margin += np.where(alive | ev.crashed, viol * dt, 0.0)
+        margins = (rw.clearance_margin, rw.agl_margin, rw.separation_margin)
+        if mode == "residual":
+            summary = sim.run(sc.substeps, residuals=res, Vd=Vd, margins=margins)
+        elif mode == "guidance":
+            # q_nd carried along by its rate feed-forward over the substeps
+            q_cmd = (q0, w_cmd, np.zeros_like(w_cmd))
+            summary = sim.run(
+                sc.substeps, q_cmd=q_cmd, Vd=Vd, shadow=True, propagate=True,
+                margins=margins,
+            )  # fmt: skip
+        else:
+            summary = sim.run(sc.substeps, surfaces=A, shadow=True, margins=margins)
+        crashed, arrived, margin = summary
         self._step_count += 1
         self._traj.append(sim.x[:, 0:3].copy())
 
@@ -490,6 +474,8 @@ class UavSubsumeParallelEnv(ParallelEnv):
         truncate = self._step_count >= self._max_cycles
         obs = self._observations()
         rewards, terms_d, truncs, infos = {}, {}, {}, {}
+        from .core import CRASH_NAMES
+
         kind = sim.collision_kind
         t_now = float(sim.t[0])
         for a in self.agents:
@@ -502,7 +488,7 @@ class UavSubsumeParallelEnv(ParallelEnv):
                 "t": t_now,
                 "events": {
                     "crashed": bool(crashed[i]),
-                    "collision": _KIND_NAMES.get(int(kind[i]), "unknown"),
+                    "collision": CRASH_NAMES.get(int(kind[i]), "unknown"),
                     "arrived": bool(arrived[i]),
                     "waypoint_switched": bool(switched[i]),
                 },

@@ -64,7 +64,6 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 from .observation import (
     ObsSources,
     build_observations,
-    clearance_violation,
     residual_commands,
     reward_terms,
     reward_weights,
@@ -75,7 +74,6 @@ from .scenario import Scenario, episode_streams
 __all__ = ["UavSubsumeVecEnv", "make_vec_env"]
 
 FloatArray = NDArray[np.float64]
-_KIND_NAMES = {0: "none", 1: "ground", 2: "building", 3: "uav"}
 
 
 class UavSubsumeVecEnv(VecEnv):
@@ -337,19 +335,13 @@ class UavSubsumeVecEnv(VecEnv):
         p_start = np.array(sim.x[:, 0:3])
         wp_start = sim.p_wp_n
         idx_start = sim.wp_index
-        crashed = np.zeros(N, bool)
-        arrived = np.zeros(N, bool)
-        margin = np.zeros(N)
-        rw, dt = sc.rewards, sc.physics_dt
-        for _ in range(sc.substeps):
-            sim.substep(residuals=res, Vd=Vd)
-            ev = sim.events_this_substep
-            crashed |= ev.crashed
-            arrived |= ev.arrived
-            viol = clearance_violation(
-                sim.wall_clearance, sim.agl, sim.uav_distance, rw
-            )
-            margin += np.where(sim.alive | ev.crashed, viol * dt, 0.0)
+        rw = sc.rewards
+        crashed, arrived, margin = sim.run(
+            sc.substeps,
+            residuals=res,
+            Vd=Vd,
+            margins=(rw.clearance_margin, rw.agl_margin, rw.separation_margin),
+        )
         self._fresh[:] = False
         self._steps += 1
 
@@ -375,6 +367,8 @@ class UavSubsumeVecEnv(VecEnv):
         infos: list[dict[str, Any]] = [{} for _ in range(N)]
         finished = np.flatnonzero(terminated | truncated)
         if finished.size or padding_end.any():
+            from .core import CRASH_NAMES
+
             kind = sim.collision_kind
             now = time.perf_counter()
             for k in finished:  # finished UAV episodes only
@@ -389,7 +383,7 @@ class UavSubsumeVecEnv(VecEnv):
                     },
                     "is_success": bool(arrived[k]),
                     "crashed": bool(crashed[k]),
-                    "collision": _KIND_NAMES.get(int(kind[k]), "unknown"),
+                    "collision": CRASH_NAMES.get(int(kind[k]), "unknown"),
                     "env": int(k // U),
                     "uav": int(k % U),
                 }

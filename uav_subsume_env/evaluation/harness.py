@@ -165,10 +165,9 @@ def _sample(sim: Any, alive_before: np.ndarray) -> dict[str, np.ndarray]:
 
 
 class _SubstepTap:
-    """Calls ``hook()`` after every ``sim.substep`` while active (context manager).
-
-    The env's step loop calls ``sim.substep`` once per physics substep; wrapping the
-    bound method on this one simulator instance lets the harness see every substep
+    """Calls ``hook()`` after every substep of ``sim`` while active (context manager),
+    through the simulator's documented ``substep_hook``: the env's agent step then
+    runs its substeps one compiled call each, and the harness sees every one of them
     through the public env API, without changing the env.
     """
 
@@ -176,20 +175,11 @@ class _SubstepTap:
         self.sim, self.hook = sim, hook
 
     def __enter__(self) -> _SubstepTap:
-        original = self.sim.substep
-
-        def substep(*args: Any, **kwargs: Any) -> None:
-            original(*args, **kwargs)
-            self.hook()
-
-        self.sim.substep = substep
+        self.sim.substep_hook = self.hook
         return self
 
     def __exit__(self, *exc: Any) -> None:
-        try:
-            del self.sim.substep  # back to the class's method
-        except AttributeError:
-            pass
+        self.sim.substep_hook = None
 
 
 def _meta(spec: EvalSpec, engine: str, sc: Any) -> dict[str, Any]:

@@ -22,25 +22,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from uav_subsume_env.world.urban import (
-    COLLISION_BUILDING,
-    COLLISION_GROUND,
-    COLLISION_NONE,
-    COLLISION_UAV,
-)
+from uav_subsume_env.envs.core import CRASH_NAMES
 
 __all__ = ["COLLISION_NAMES", "EpisodeRecord", "RecordBuilder"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-#: Collision kind code (``uav_subsume_env.world.COLLISION_*``) -> name.
-COLLISION_NAMES: dict[int, str] = {
-    COLLISION_NONE: "none",
-    COLLISION_GROUND: "ground",
-    COLLISION_BUILDING: "building",
-    COLLISION_UAV: "uav",
-}
+#: Collision kind code (``uav_subsume_env.world.COLLISION_*``, or the core's
+#: ``CRASH_ENVELOPE``) -> name.
+COLLISION_NAMES: dict[int, str] = dict(CRASH_NAMES)
 
 # per-sample arrays (one row per recorded substep), then the per-episode ones
 _SAMPLE_KEYS = (

@@ -16,10 +16,10 @@ so that ``x_f ~ u`` and ``x_f' ~ u'``. Two discretisations of one step of length
 The filter is batched over any leading shape; ``init`` marks entries that start fresh on
 this step: they are set to ``x_f = u``, ``x_f' = 0`` (§6.8) instead of stepping.
 
-Compiled kernels (``@njit``, per aircraft, allocate nothing): ``filter_coefficients_k``
-(the step's six coefficients), ``filter_update`` (one scalar filter) and
-``filter_step_k`` (the m filters of one aircraft, in place). The batched API below is a
-thin wrapper over one compiled loop.
+Compiled kernels (``@kernel`` of :mod:`uav_subsume_env._jit`; per aircraft, allocate
+nothing): ``filter_coefficients_k`` (the step's six coefficients), ``filter_update``
+(one scalar filter) and ``filter_step_k`` (the m filters of one aircraft, in place).
+The batched API below is a thin wrapper over one compiled loop.
 """
 
 from __future__ import annotations
@@ -29,8 +29,9 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
+
+from uav_subsume_env._jit import kernel
 
 __all__ = [
     "FilterState",
@@ -69,7 +70,7 @@ class FilterState(NamedTuple):
 # --------------------------------------------------------------------------- kernels
 
 
-@njit(cache=True)
+@kernel
 def filter_coefficients_k(omega_f, dt, zeta, semi_implicit):
     """``(a, b, c, d, e, f)`` of one step (see :func:`filter_coefficients`); no checks.
 
@@ -105,7 +106,7 @@ def filter_coefficients_k(omega_f, dt, zeta, semi_implicit):
     return (a, b, c, d, 1.0 - a, -c)
 
 
-@njit(cache=True)
+@kernel
 def filter_update(x, x_dot, u, init, coef):
     """One step of one scalar filter: the new ``(x_f, x_f_dot)``; ``(u, 0)`` on init."""
     if init:
@@ -114,7 +115,7 @@ def filter_update(x, x_dot, u, init, coef):
     return a * x + b * x_dot + e * u, c * x + d * x_dot + f * u
 
 
-@njit(cache=True)
+@kernel
 def filter_step_k(x, x_dot, init, u, coef):
     """One step of the m filters of one aircraft, in place.
 
@@ -128,7 +129,7 @@ def filter_step_k(x, x_dot, init, u, coef):
         x[j], x_dot[j] = filter_update(x[j], x_dot[j], u[j], init, coef)
 
 
-@njit(cache=True)
+@kernel
 def _filter_loop(x, x_dot, init, u, coef):
     for r in range(x.shape[0]):
         filter_step_k(x[r], x_dot[r], init[r], u[r], coef)

@@ -31,9 +31,9 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from uav_subsume_env._jit import kernel
 from uav_subsume_env.rotations import (
     quat_from_matrix_k,
     quat_make_continuous_k,
@@ -132,22 +132,22 @@ class GovernorKernelState(NamedTuple):
         )  # fmt: skip
 
 
-@njit(cache=True)
+@kernel
 def _wrap(a):
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@njit(cache=True)
+@kernel
 def _clip(x, lo, hi):
     return min(max(x, lo), hi)
 
 
-@njit(cache=True)
+@kernel
 def _sign(x):
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
-@njit(cache=True)
+@kernel
 def governor_step_k(gvp, gs, i, dt, Va, x_w_n, q_nd, w_nd_d, w_nd_d_dot, ref):
     """One governor step of aircraft i (PHYSICS §5.6).
 
@@ -275,7 +275,7 @@ def governor_step_k(gvp, gs, i, dt, Va, x_w_n, q_nd, w_nd_d, w_nd_d_dot, ref):
     ref.chi[i], ref.gamma[i], ref.mu[i] = chi_r, gam_r, mu_f
 
 
-@njit(cache=True)
+@kernel
 def _governor_loop(gvp, gs, dt, Va, x_w_n, q_nd, w_nd_d, w_nd_d_dot, ref):
     for i in range(q_nd.shape[0]):
         governor_step_k(

@@ -55,9 +55,9 @@ from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from uav_subsume_env._jit import kernel
 from uav_subsume_env.rotations import (
     IDENTITY,
     mat_t_vec_k,
@@ -462,7 +462,7 @@ def _residual_arrays(
 # --------------------------------------------------------------------------- kernels
 
 
-@njit(cache=True)
+@kernel
 def _append_k(q_na, w_na_a, active, q_l, w_l, R_l, q_new, w_new):
     """One more factor of eq. 18 and term of eq. 19; exact pass-through if inactive.
 
@@ -483,7 +483,7 @@ def _append_k(q_na, w_na_a, active, q_l, w_l, R_l, q_new, w_new):
         w_new[k] = w_new[k] + w_l[k]  # eq. 19
 
 
-@njit(cache=True)
+@kernel
 def compose_k(gp, codes, slots, sens, i, dt, gs, residuals_i, out):
     """Evaluate the layers of aircraft i in order and compose them (eqs. 18-19).
 
@@ -590,7 +590,7 @@ def compose_k(gp, codes, slots, sens, i, dt, gs, residuals_i, out):
         out.w_nd_d[i, k] = out.w_frames[i, L - 1, k]
 
 
-@njit(cache=True)
+@kernel
 def _speed_gated(codes, activity_i):
     """A safety layer (collision, ground) above the lowest residual slot is active."""
     below = False
@@ -607,7 +607,7 @@ def _speed_gated(codes, activity_i):
     return False
 
 
-@njit(cache=True)
+@kernel
 def _waypoint_out(gs, i, out):
     out.arrived[i] = gs.arrived[i]
     out.wp_index[i] = gs.wp_index[i]
@@ -616,7 +616,7 @@ def _waypoint_out(gs, i, out):
         out.p_wp_n[i, k] = p_wp_n[k]
 
 
-@njit(cache=True)
+@kernel
 def guidance_step_k(gp, codes, slots, sens, i, dt, gs, residuals_i, Vd_i, out):
     """One guidance step of aircraft i: everything :class:`SubsumptionGuidance` does.
 
@@ -654,7 +654,7 @@ def guidance_step_k(gp, codes, slots, sens, i, dt, gs, residuals_i, Vd_i, out):
     out.collision_sign[i] = gs.latch_sign[i]
 
 
-@njit(cache=True)
+@kernel
 def guidance_waypoint_k(gs, i, p_n, out):
     """Waypoint switching only (action modes that bypass the guidance): switch
     aircraft i at position ``p_n`` (3,) and write arrived, wp_index, p_wp_n."""
@@ -664,13 +664,13 @@ def guidance_waypoint_k(gs, i, p_n, out):
     _waypoint_out(gs, i, out)
 
 
-@njit(cache=True)
+@kernel
 def _compose_loop(gp, codes, slots, sens, dt, gs, residuals, out):
     for i in range(sens.p_n.shape[0]):
         compose_k(gp, codes, slots, sens, i, dt, gs, residuals[i], out)
 
 
-@njit(cache=True)
+@kernel
 def _guidance_loop(gp, codes, slots, sens, dt, gs, residuals, Vd, out):
     for i in range(sens.p_n.shape[0]):
         guidance_step_k(gp, codes, slots, sens, i, dt, gs, residuals[i], Vd[i], out)

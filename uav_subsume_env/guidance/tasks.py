@@ -25,14 +25,15 @@ with the true pseudo-inverse S^+ (PHYSICS §1.2). Like the paper's, this rate ha
 component along the line of sight (the minimal-rotation frame's own roll about it is not
 modelled); only the direction matters to the tasks.
 
-Compiled kernels (``@njit``, one aircraft ``i`` each, allocate nothing; the compiled
-driver calls them directly): ``waypoint_switch_k``, ``waypoint_task_k``,
-``collision_task_k``, ``ground_task_k``, ``wind_task_k``, ``residual_task_k`` and
-``detection_box_k``. They read the sensors from :class:`Sensors` (n-first arrays, the
-fields of :class:`GuidanceInput`), the thresholds from :class:`GuidanceParams`
-(``GuidanceConfig.params``), and use the per-aircraft scratch of
-:class:`GuidanceWork`. The batched functions below (``waypoint_task``,
-``collision_task``, ...) are thin wrappers: defaults and checks, then one compiled loop.
+Compiled kernels (``@kernel`` of :mod:`uav_subsume_env._jit`; one aircraft ``i``
+each, allocate nothing; the compiled driver calls them directly):
+``waypoint_switch_k``, ``waypoint_task_k``, ``collision_task_k``, ``ground_task_k``,
+``wind_task_k``, ``residual_task_k`` and ``detection_box_k``. They read the sensors
+from :class:`Sensors` (n-first arrays, the fields of :class:`GuidanceInput`), the
+thresholds from :class:`GuidanceParams` (``GuidanceConfig.params``), and use the
+per-aircraft scratch of :class:`GuidanceWork`. The batched functions below
+(``waypoint_task``, ``collision_task``, ...) are thin wrappers: defaults and checks,
+then one compiled loop.
 """
 
 from __future__ import annotations
@@ -44,9 +45,9 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from uav_subsume_env._jit import kernel
 from uav_subsume_env.rotations import (
     IDENTITY,
     cross_k,
@@ -680,19 +681,19 @@ def make_sensors(inp: GuidanceInput, config: GuidanceConfig) -> Sensors:
 # v[8] for the starting frame n.
 
 
-@njit(cache=True)
+@kernel
 def _set3(out, x, y, z):
     out[0], out[1], out[2] = x, y, z
 
 
-@njit(cache=True)
+@kernel
 def _set_identity(q_out, w_out):
     """The identity rotation and zero rate (an inactive layer)."""
     q_out[0], q_out[1], q_out[2], q_out[3] = 1.0, 0.0, 0.0, 0.0
     w_out[0], w_out[1], w_out[2] = 0.0, 0.0, 0.0
 
 
-@njit(cache=True)
+@kernel
 def _los_rate_k(axis, s, q_l, R_a_n, w_na_a, x_a, x_dot_n, min_norm, work, i, w_out):
     """Line-of-sight rate of a frame that keeps x on its axis ``axis`` (eqs. 7, 9, 13).
 
@@ -718,7 +719,7 @@ def _los_rate_k(axis, s, q_l, R_a_n, w_na_a, x_a, x_dot_n, min_norm, work, i, w_
 # ------------------------------------------------------------------------- waypoint
 
 
-@njit(cache=True)
+@kernel
 def waypoint_switch_k(waypoints_n, R_sw, count, index, arrived, i, p_n):
     """Advance aircraft i's waypoint when inside its switch radius (PHYSICS §6.2).
 
@@ -743,7 +744,7 @@ def waypoint_switch_k(waypoints_n, R_sw, count, index, arrived, i, p_n):
             index[i] = idx + 1
 
 
-@njit(cache=True)
+@kernel
 def waypoint_task_k(gp, work, i, q_na, w_na_a, p_n, v_n, p_wp_n, q_out, w_out):
     """Waypoint tracking, eqs. 4-7 (task 3), with the roll-free e-frame of §6.2.
 
@@ -779,7 +780,7 @@ def waypoint_task_k(gp, work, i, q_na, w_na_a, p_n, v_n, p_wp_n, q_out, w_out):
 # ------------------------------------------------------------------------ collision
 
 
-@njit(cache=True)
+@kernel
 def _box_y_k(x_w_n):
     """The level y axis of the detection box: right of the horizontal projection of
     x_w (``e3 x x_w``, normalised; e2 if x_w is vertical)."""
@@ -793,7 +794,7 @@ def _box_y_k(x_w_n):
     return 0.0, 1.0, 0.0
 
 
-@njit(cache=True)
+@kernel
 def detection_box_k(gp, p_n, x_w_n, p_o_n, is_uav):
     """The §6.4 box test on one candidate's closest point, and its lateral offset.
 
@@ -840,7 +841,7 @@ def detection_box_k(gp, p_n, x_w_n, p_o_n, is_uav):
     return hit or d + gp.r_uav < gp.uav_proximity, y_rel
 
 
-@njit(cache=True)
+@kernel
 def _detection_box_loop(gp, p_n, x_w_n, p_o_n, is_uav, valid, in_box, y_rel):
     for i in range(p_o_n.shape[0]):
         for k in range(p_o_n.shape[1]):
@@ -849,7 +850,7 @@ def _detection_box_loop(gp, p_n, x_w_n, p_o_n, is_uav, valid, in_box, y_rel):
             y_rel[i, k] = y
 
 
-@njit(cache=True)
+@kernel
 def _cpa(r0, r1, r2, u0, u1, u2):
     """Time and miss distance of the closest approach of the other at ``r - u t``
     (r other minus own position, u own minus other velocity); t = 0 at rest."""
@@ -860,54 +861,7 @@ def _cpa(r0, r1, r2, u0, u1, u2):
     return t, math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
 
 
-@njit(cache=True)
-def _candidate(gp, sens, i, k, vd0, vd1, vd2, V_g, y0, y1, y2):
-    """One obstacle candidate's figures for the §6.5 rules.
-
-    Returns:
-        ``(dist, centre_dist, sector_sign, can_activate, opening)``: |c^n| (Remark 2:
-        horizontal), the centre distance (+ r_uav for a UAV), s from the sector rule,
-        the activation test and the completion test.
-    """
-    p, v = sens.p_n[i], sens.v_n[i]
-    p_o, p_o_dot = sens.p_o_n[i, k], sens.p_o_dot_n[i, k]
-    uav = sens.is_uav[i, k]
-    c0, c1, c2r = p_o[0] - p[0], p_o[1] - p[1], p_o[2] - p[2]  # Lemma 2: c = p_o - p
-    c2 = 0.0 if gp.remark2 else c2r  # Remark 2: zero the z of c^n
-    dist = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-    raw = math.sqrt(c0 * c0 + c1 * c1 + c2r * c2r)
-    centre_dist = raw + (gp.r_uav if uav else 0.0)
-    in_box = sens.in_box[i, k] and sens.valid[i, k]
-    y_box = c0 * y0 + c1 * y1 + c2r * y2
-    sign = -1.0 if y_box < 0.0 else 1.0  # §6.4: left sector -> pass right
-    if uav and gp.uav_side_right:
-        sign = -1.0
-    # §6.5: the velocity asked for by the layers below against the obstacle's
-    vo0, vo1, vo2 = (p_o_dot[0], p_o_dot[1], p_o_dot[2]) if uav else (0.0, 0.0, 0.0)
-    closing = (vd0 - vo0) * c0 + (vd1 - vo1) * c1 + (vd2 - vo2) * c2
-    scale = V_g * dist
-    can_activate = in_box and closing > gp.activate_closing * scale
-    opening = closing <= -gp.complete_opening * scale
-    if gp.uav_cpa and uav:  # moving obstacles: closest approach of the centres (3-D)
-        f = 1.0 + gp.r_uav / max(raw, 1e-9)
-        r0, r1, r2 = c0 * f, c1 * f, c2r * f
-        T, d = gp.uav_cpa_horizon, gp.uav_cpa_miss
-        t_des, m_des = _cpa(
-            r0, r1, r2, vd0 - p_o_dot[0], vd1 - p_o_dot[1], vd2 - p_o_dot[2]
-        )
-        t_act, m_act = _cpa(
-            r0, r1, r2, v[0] - p_o_dot[0], v[1] - p_o_dot[1], v[2] - p_o_dot[2]
-        )
-        threat = (t_des > 0.0 and t_des < T and m_des < d) or (
-            t_act > 0.0 and t_act < T and m_act < d
-        )
-        h = gp.uav_cpa_release
-        can_activate = in_box and threat
-        opening = t_des <= 0.0 or t_des >= h * T or m_des >= h * d
-    return dist, centre_dist, sign, can_activate, opening
-
-
-@njit(cache=True)
+@kernel
 def collision_task_k(
     gp, sens, i, latch_id, latch_is_uav, latch_sign, work, q_na, w_na_a, q_out, w_out
 ):
@@ -936,9 +890,10 @@ def collision_task_k(
         The layer's activity.
     """
     K = sens.p_o_n.shape[1]
+    p_n, v_n = sens.p_n[i], sens.v_n[i]
     R_a_n = work.R[i, 0]
     quat_to_matrix_k(q_na, R_a_n)
-    V_g = norm3(sens.v_n[i])
+    V_g = norm3(v_n)
     # §6.5: v_des = V_g x_a^n, x_a^n the first column of R_a^n
     vd0, vd1, vd2 = V_g * R_a_n[0, 0], V_g * R_a_n[1, 0], V_g * R_a_n[2, 0]
     y0, y1, y2 = _box_y_k(sens.x_w_n[i])
@@ -957,27 +912,58 @@ def collision_task_k(
             ):
                 j_l = k
                 break
+    # pass m = -1: the latched one (keep or complete); then every candidate for a
+    # new latch: the closest eligible one and the closest eligible building
     keep = False
-    cur_dist = math.inf
-    centre_l = 0.0
-    if j_l >= 0:
-        cur_dist, centre_l, _, _, opening = _candidate(
-            gp, sens, i, j_l, vd0, vd1, vd2, V_g, y0, y1, y2
-        )
-        complete = opening or cur_dist > gp.complete_range_factor * gp.box_length
-        keep = not complete
-
-    # new candidates: the closest eligible one (and the closest eligible building)
-    bld_latched = keep and not l_uav
+    cur_dist, centre_l = math.inf, 0.0
     j_c, best, sign_c = -1, math.inf, 0.0
     j_b, best_b, sign_b = -1, math.inf, 0.0
-    for k in range(K):
-        dist, centre, sign, can, _ = _candidate(
-            gp, sens, i, k, vd0, vd1, vd2, V_g, y0, y1, y2
-        )
+    for m in range(-1, K):
+        k = j_l if m < 0 else m
+        if k < 0:
+            continue
+        # the candidate's figures for the §6.5 rules
+        p_o, p_o_dot = sens.p_o_n[i, k], sens.p_o_dot_n[i, k]
         uav = sens.is_uav[i, k]
-        # with "cpa", a UAV on a predicted near miss is never ignored
-        ignored = bld_latched and uav and centre >= uav_near and not cpa
+        c0, c1, c2r = p_o[0] - p_n[0], p_o[1] - p_n[1], p_o[2] - p_n[2]  # Lemma 2
+        c2 = 0.0 if gp.remark2 else c2r  # Remark 2: zero the z of c^n
+        dist = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        raw = math.sqrt(c0 * c0 + c1 * c1 + c2r * c2r)
+        centre = raw + (gp.r_uav if uav else 0.0)  # centre distance
+        in_box = sens.in_box[i, k] and sens.valid[i, k]
+        y_box = c0 * y0 + c1 * y1 + c2r * y2
+        sign = -1.0 if y_box < 0.0 else 1.0  # §6.4: left sector -> pass right
+        if uav and gp.uav_side_right:
+            sign = -1.0
+        # §6.5: the velocity asked for by the layers below against the obstacle's
+        vo0, vo1, vo2 = (p_o_dot[0], p_o_dot[1], p_o_dot[2]) if uav else (0.0, 0.0, 0.0)
+        closing = (vd0 - vo0) * c0 + (vd1 - vo1) * c1 + (vd2 - vo2) * c2
+        scale = V_g * dist
+        can = in_box and closing > gp.activate_closing * scale
+        opening = closing <= -gp.complete_opening * scale
+        if cpa and uav:  # moving obstacles: closest approach of the centres (3-D)
+            f = 1.0 + gp.r_uav / max(raw, 1e-9)
+            r0, r1, r2 = c0 * f, c1 * f, c2r * f
+            T, d = gp.uav_cpa_horizon, gp.uav_cpa_miss
+            t_des, m_des = _cpa(
+                r0, r1, r2, vd0 - p_o_dot[0], vd1 - p_o_dot[1], vd2 - p_o_dot[2]
+            )
+            u0, u1, u2 = v_n[0] - p_o_dot[0], v_n[1] - p_o_dot[1], v_n[2] - p_o_dot[2]
+            t_act, m_act = _cpa(r0, r1, r2, u0, u1, u2)
+            threat = (t_des > 0.0 and t_des < T and m_des < d) or (
+                t_act > 0.0 and t_act < T and m_act < d
+            )
+            h = gp.uav_cpa_release
+            can = in_box and threat
+            opening = t_des <= 0.0 or t_des >= h * T or m_des >= h * d
+        if m < 0:
+            cur_dist, centre_l = dist, centre
+            complete = opening or dist > gp.complete_range_factor * gp.box_length
+            keep = not complete
+            continue
+        # with a building latched, UAVs only when close; with "cpa", a UAV on a
+        # predicted near miss is never ignored
+        ignored = keep and not l_uav and uav and centre >= uav_near and not cpa
         if can and not ignored:
             if dist < best:
                 j_c, best, sign_c = k, dist, sign
@@ -1010,10 +996,9 @@ def collision_task_k(
 
     c_n, c_a, c_dot_n = work.v[i, 0], work.v[i, 1], work.v[i, 2]
     p_o, p_o_dot = sens.p_o_n[i, j], sens.p_o_dot_n[i, j]
-    p, v = sens.p_n[i], sens.v_n[i]
     for k in range(3):
-        c_n[k] = p_o[k] - p[k]  # Lemma 2: c^n = p_o^n - p^n
-        c_dot_n[k] = p_o_dot[k] - v[k]  # c_dot^n = p_o_dot^n - v^n (sliding point)
+        c_n[k] = p_o[k] - p_n[k]  # Lemma 2: c^n = p_o^n - p^n
+        c_dot_n[k] = p_o_dot[k] - v_n[k]  # c_dot^n = p_o_dot^n - v^n (sliding point)
     if gp.remark2:  # Remark 2: zero the z of c^n (and of its rate)
         c_n[2] = 0.0
         c_dot_n[2] = 0.0
@@ -1031,7 +1016,7 @@ def collision_task_k(
 # --------------------------------------------------------------------------- ground
 
 
-@njit(cache=True)
+@kernel
 def ground_task_k(gp, sens, i, ground_active, work, q_na, w_na_a, q_out, w_out):
     """Ground avoidance, eqs. 12-15 (task 1), eq. 13 corrected (PHYSICS §6.6).
 
@@ -1082,7 +1067,7 @@ def ground_task_k(gp, sens, i, ground_active, work, q_na, w_na_a, q_out, w_out):
 # ----------------------------------------------------------------------------- wind
 
 
-@njit(cache=True)
+@kernel
 def wind_task_k(
     gp, sens, i, dt, wind_x, wind_x_dot, wind_init, work, q_na, w_na_a, q_out, w_out
 ):
@@ -1161,7 +1146,7 @@ def wind_task_k(
 # ------------------------------------------------------------------------- residual
 
 
-@njit(cache=True)
+@kernel
 def _clip_rotvec_k(max_angle, rotvec, out):
     """out = rotvec scaled down to at most ``max_angle`` [rad]; non-finite -> zero."""
     r0, r1, r2 = rotvec[0], rotvec[1], rotvec[2]
@@ -1172,7 +1157,7 @@ def _clip_rotvec_k(max_angle, rotvec, out):
     _set3(out, r0 * scale, r1 * scale, r2 * scale)
 
 
-@njit(cache=True)
+@kernel
 def residual_task_k(
     gp, i, r, dt, res_q_prev, res_x, res_x_dot, res_init, work, rotvec, q_out, w_out
 ):
@@ -1233,7 +1218,7 @@ def _frame(frame: Frame, n: int) -> tuple[FloatArray, FloatArray]:
     return _arr(frame.q_na, (n, 4)), _arr(frame.w_na_a, (n, 3))
 
 
-@njit(cache=True)
+@kernel
 def _waypoint_switch_loop(waypoints_n, R_sw, count, index, arrived, p_n):
     for i in range(p_n.shape[0]):
         waypoint_switch_k(waypoints_n, R_sw, count, index, arrived, i, p_n[i])
@@ -1272,7 +1257,7 @@ def waypoint_target(state: WaypointState) -> FloatArray:
     return state.waypoints_n[np.arange(len(state.index)), state.index]
 
 
-@njit(cache=True)
+@kernel
 def _waypoint_loop(gp, work, q_na, w_na_a, p_n, v_n, p_wp_n, active, q, w):
     for i in range(p_n.shape[0]):
         if active[i]:
@@ -1354,7 +1339,7 @@ def detection_box(
     return in_box, y_box
 
 
-@njit(cache=True)
+@kernel
 def _collision_loop(
     gp, sens, latch_id, latch_is_uav, latch_sign, work, q_na, w_na_a, q, w, active
 ):
@@ -1415,7 +1400,7 @@ def collision_task(
     return LayerOutput(q, w, act), CollisionLatch(lid, luav, lsign)
 
 
-@njit(cache=True)
+@kernel
 def _ground_loop(gp, sens, ground_active, work, q_na, w_na_a, q, w, active):
     for i in range(sens.p_n.shape[0]):
         active[i] = ground_task_k(
@@ -1450,7 +1435,7 @@ def ground_task(
     return LayerOutput(q, w, act)
 
 
-@njit(cache=True)
+@kernel
 def _wind_loop(
     gp, sens, dt, wind_x, wind_x_dot, wind_init, work, q_na, w_na_a, q, w, active
 ):
@@ -1519,7 +1504,7 @@ def _finite_rotvec(rotvec: ArrayLike) -> FloatArray:
     return rv
 
 
-@njit(cache=True)
+@kernel
 def _clip_loop(max_angle, rv, out):
     for i in range(rv.shape[0]):
         _clip_rotvec_k(max_angle, rv[i], out[i])
@@ -1538,7 +1523,7 @@ def clip_rotvec(rotvec: ArrayLike, max_angle: float) -> FloatArray:
     return out.reshape(rv.shape)
 
 
-@njit(cache=True)
+@kernel
 def _residual_loop(
     gp, dt, res_q_prev, res_x, res_x_dot, res_init, work, rotvec, q, w, active
 ):

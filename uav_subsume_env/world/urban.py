@@ -41,8 +41,9 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
+
+from uav_subsume_env._jit import kernel
 
 __all__ = [
     "COLLISION_NONE",
@@ -692,7 +693,7 @@ def _pack(buildings: Sequence[Building], ground: HeightField | None) -> MapArray
 # on the paper map from 0.70 to 0.13 us per aircraft, ``collisions`` from 0.57 to 0.13.
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def _hf_cell(origin, spacing, z, N, E):
     """Bilinear cell of (N, E): node (i, j), fractions (fa, fb), unclipped (uN, uE)."""
     nN, nE = z.shape
@@ -705,7 +706,7 @@ def _hf_cell(origin, spacing, z, N, E):
     return i, j, cN - i, cE - j, uN, uE
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def hf_height_k(origin, spacing, z, N, E):
     """Height-field elevation (m, up) at (N, E), bilinear between the nodes."""
     i, j, fa, fb, _, _ = _hf_cell(origin, spacing, z, N, E)
@@ -717,7 +718,7 @@ def hf_height_k(origin, spacing, z, N, E):
     )
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def hf_gradient_k(origin, spacing, z, N, E):
     """Elevation gradient (dz/dN, dz/dE) at (N, E); zero along an axis outside it."""
     i, j, fa, fb, uN, uE = _hf_cell(origin, spacing, z, N, E)
@@ -729,7 +730,7 @@ def hf_gradient_k(origin, spacing, z, N, E):
     return gN, gE
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def ground_height_k(m, N, E):
     """Ground elevation (m, up) at (N, E): 0 on flat ground."""
     if not m.has_ground:
@@ -737,7 +738,7 @@ def ground_height_k(m, N, E):
     return hf_height_k(m.g_origin, m.g_spacing, m.g_elevation, N, E)
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def ground_gradient_k(m, N, E):
     """Ground gradient (dz/dN, dz/dE) at (N, E)."""
     if not m.has_ground:
@@ -745,7 +746,7 @@ def ground_gradient_k(m, N, E):
     return hf_gradient_k(m.g_origin, m.g_spacing, m.g_elevation, N, E)
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def ground_normal_k(m, N, E, normal_n):
     """Upward unit ground normal in NED at (N, E) into ``normal_n`` (3,)."""
     if not m.has_ground:
@@ -760,7 +761,7 @@ def ground_normal_k(m, N, E, normal_n):
     normal_n[2] = -1.0 / nrm
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def height_above_ground_k(m, p_n):
     """AGL (m) above the ground directly below ``p_n``: h - z(N, E)."""
     if not m.has_ground:
@@ -768,7 +769,7 @@ def height_above_ground_k(m, p_n):
     return -p_n[2] - ground_height_k(m, p_n[0], p_n[1])
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def ground_k(m, p_n, v_n, closest, p_g_n, p_g_dot_n, normal_n):
     """Ground point, its velocity and the normal (PHYSICS.md §6.6); returns the AGL.
 
@@ -815,7 +816,7 @@ def ground_k(m, p_n, v_n, closest, p_g_n, p_g_dot_n, normal_n):
 # --------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def _cell_range(m, N_lo, E_lo, N_hi, E_hi):
     """Grid cells [i0, i1] x [j0, j1] overlapped by a (padded) box; ok False if none."""
     g = m.grid_cell
@@ -832,13 +833,13 @@ def _cell_range(m, N_lo, E_lo, N_hi, E_hi):
     return i0, i1, j0, j1, True
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def _first_visit(m, b, ci, cj, i0, j0):
     """True in exactly one of the query's cells that building b covers."""
     return ci == max(i0, m.b_cells[b, 0]) and cj == max(j0, m.b_cells[b, 1])
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def _in_footprint(m, b, qN, qE):
     """Horizontal point inside footprint b (crossing number, ray toward +E)."""
     if m.is_circle[b]:
@@ -854,7 +855,7 @@ def _in_footprint(m, b, qN, qE):
     return inside
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def inside_building_k(m, p_n):
     """Whether ``p_n`` is inside a building: in a footprint and below its roof."""
     qN, qE, h = p_n[0], p_n[1], -p_n[2]
@@ -873,7 +874,7 @@ def inside_building_k(m, p_n):
     return False
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def _edge_point(m, e, qN, qE):
     """Clamped parameter t and squared distance from (qN, qE) to edge e."""
     dN = qN - m.ea[e, 0]
@@ -885,7 +886,7 @@ def _edge_point(m, e, qN, qE):
     return t, rN * rN + rE * rE
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def _edge_slide(m, e, t, vN, vE):
     """Wall point on edge e at t and its sliding velocity (§6.3): (pN, pE, pdN, pdE).
 
@@ -897,7 +898,7 @@ def _edge_slide(m, e, t, vN, vE):
     return m.ea[e, 0] + t * m.ed[e, 0], m.ea[e, 1] + t * m.ed[e, 1], vt * uN, vt * uE
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def _circle_slide(m, b, qN, qE, vN, vE):
     """Closest point of circle b and its velocity (R/d)(I - r r^T) v_h (§6.3).
 
@@ -918,7 +919,7 @@ def _circle_slide(m, b, qN, qE, vN, vE):
     return cN + R * hN, cE + R * hE, k * (vN - vr * hN), k * (vE - vr * hE), d
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def _building_point(m, b, qN, qE, vN, vE):
     """Closest wall point of building b: (distance, pN, pE, pdN, pdE), horizontal."""
     if m.is_circle[b]:
@@ -934,7 +935,7 @@ def _building_point(m, b, qN, qE, vN, vE):
     return math.sqrt(best), pN, pE, pdN, pdE
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def _bbox_d2(m, b, qN, qE):
     """Squared horizontal distance from (qN, qE) to the bounding box of building b."""
     dN = max(m.bbox[b, 0] - qN, qN - m.bbox[b, 2], 0.0)
@@ -942,7 +943,7 @@ def _bbox_d2(m, b, qN, qE):
     return dN * dN + dE * dE
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def _nearest_wall(m, qN, qE, h_min):
     """Closest wall over the buildings whose roof is above ``h_min``.
 
@@ -973,7 +974,7 @@ def _nearest_wall(m, qN, qE, h_min):
     return best, bb, be, bt
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def closest_building_k(m, p_n, v_n, roof_margin, p_o_n, p_o_dot_n):
     """Closest point on any building wall at the aircraft's altitude (Remark 2).
 
@@ -1005,7 +1006,7 @@ def closest_building_k(m, p_n, v_n, roof_margin, p_o_n, p_o_dot_n):
     return d, b
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def building_point_k(m, b, p_n, v_n, p_o_n, p_o_dot_n):
     """Closest wall point of the one building ``b`` (the latched obstacle).
 
@@ -1022,7 +1023,7 @@ def building_point_k(m, b, p_n, v_n, p_o_n, p_o_dot_n):
     return d
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def building_distance_3d_k(m, p_n):
     """3-D distance to the closest building solid (walls and roofs, 0 inside).
 
@@ -1049,7 +1050,7 @@ def building_distance_3d_k(m, p_n):
     return best, bb
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def wall_clearance_k(m, p_n):
     """PHYSICS.md §7.3: horizontal distance to the closest wall rising above ``p_n``.
 
@@ -1067,7 +1068,7 @@ def wall_clearance_k(m, p_n):
 # --------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def _hull_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
     """Separating-axis test of the box footprint against hull b inflated by r.
 
@@ -1095,7 +1096,7 @@ def _hull_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
     return True
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def _circle_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
     """Exact test: circle b inflated by r meets the box footprint."""
     rN = m.circle[b, 0] - qN
@@ -1107,7 +1108,7 @@ def _circle_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
     return dx * dx + dy * dy <= (m.circle[b, 2] + r) * (m.circle[b, 2] + r)
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def detect_k(m, box, p_n, x_w_n, v_n, index, p_o_n, p_o_dot_n, distance):
     """Buildings in the detection box of one aircraft (§6.4), the K closest first.
 
@@ -1206,7 +1207,7 @@ def detect_k(m, box, p_n, x_w_n, v_n, index, p_o_n, p_o_dot_n, distance):
 # --------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def detect_uavs_k(
     p_n,
     v_n,
@@ -1289,7 +1290,7 @@ def detect_uavs_k(
         centre_distance[j] = dc
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def min_uav_distance_k(p_n, alive, i):
     """Centre distance (m) from aircraft i to the closest other alive one of its env.
 
@@ -1313,7 +1314,7 @@ def min_uav_distance_k(p_n, alive, i):
 # --------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def swept_ground_k(m, p0_n, p1_n):
     """Fraction of the substep p0 -> p1 at which the AGL reaches 0 (inf if it doesn't).
 
@@ -1327,13 +1328,13 @@ def swept_ground_k(m, p0_n, p1_n):
     return min(max(t, 0.0), 1.0)
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def _earlier(t, c, b, bt, bc, bb):
     """(t, category, building) before (bt, bc, bb), lexicographically."""
     return t < bt or (t == bt and (c < bc or (c == bc and b < bb)))
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def swept_buildings_k(m, p0_n, p1_n):
     """First building entry of the point segment p0 -> p1: ``(t, index)``.
 
@@ -1428,7 +1429,7 @@ def swept_buildings_k(m, p0_n, p1_n):
     return bt, bb
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def swept_uav_k(p0_n, p1_n, alive, i, dmin):
     """First time in [0, 1] at which aircraft i comes closer than dmin to another.
 
@@ -1463,7 +1464,7 @@ def swept_uav_k(p0_n, p1_n, alive, i, dmin):
     return bt, bj
 
 
-@njit(cache=True, inline=_INLINE)
+@kernel
 def collisions_k(m, p0_n, p1_n, alive, dmin, uavs, kind, other, t, p_hit_n):
     """First collision of each aircraft of one env within a substep.
 
@@ -1505,49 +1506,49 @@ def collisions_k(m, p0_n, p1_n, alive, dmin, uavs, kind, other, t, p_hit_n):
 # --------------------------------------------------------------------------------------
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _hf_height_loop(origin, spacing, z, ne, out):
     for k in range(ne.shape[0]):
         out[k] = hf_height_k(origin, spacing, z, ne[k, 0], ne[k, 1])
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _hf_gradient_loop(origin, spacing, z, ne, out):
     for k in range(ne.shape[0]):
         out[k, 0], out[k, 1] = hf_gradient_k(origin, spacing, z, ne[k, 0], ne[k, 1])
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _ground_height_loop(m, ne, out):
     for k in range(ne.shape[0]):
         out[k] = ground_height_k(m, ne[k, 0], ne[k, 1])
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _ground_normal_loop(m, ne, out):
     for k in range(ne.shape[0]):
         ground_normal_k(m, ne[k, 0], ne[k, 1], out[k])
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _hag_loop(m, p, out):
     for k in range(p.shape[0]):
         out[k] = height_above_ground_k(m, p[k])
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _ground_loop(m, p, v, closest, p_g, h_agl, p_g_dot, normal):
     for k in range(p.shape[0]):
         h_agl[k] = ground_k(m, p[k], v[k], closest, p_g[k], p_g_dot[k], normal[k])
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _inside_loop(m, p, out):
     for k in range(p.shape[0]):
         out[k] = inside_building_k(m, p[k])
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _closest_loop(m, p, v, roof_margin, p_o, p_o_dot, dist, index, inside):
     for k in range(p.shape[0]):
         dist[k], index[k] = closest_building_k(
@@ -1556,25 +1557,25 @@ def _closest_loop(m, p, v, roof_margin, p_o, p_o_dot, dist, index, inside):
         inside[k] = inside_building_k(m, p[k])
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _building_points_loop(m, p, index, v, p_o, p_o_dot, dist):
     for k in range(p.shape[0]):
         dist[k] = building_point_k(m, index[k], p[k], v[k], p_o[k], p_o_dot[k])
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _distance_3d_loop(m, p, dist, index):
     for k in range(p.shape[0]):
         dist[k], index[k] = building_distance_3d_k(m, p[k])
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _wall_clearance_loop(m, p, out):
     for k in range(p.shape[0]):
         out[k] = wall_clearance_k(m, p[k])
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _detect_loop(m, box, p, x_w, v, index, p_o, p_o_dot, dist, count):
     for k in range(p.shape[0]):
         count[k] = detect_k(
@@ -1582,7 +1583,7 @@ def _detect_loop(m, box, p, x_w, v, index, p_o, p_o_dot, dist, count):
         )
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _detect_uavs_loop(
     p, v, x_w, y_w, use_y_w, alive, box, r_uav, proximity, p_o, p_o_dot, d, dc, ib, ok
 ):
@@ -1608,14 +1609,14 @@ def _detect_uavs_loop(
             )
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _min_uav_loop(p, alive, out):
     for e in range(p.shape[0]):
         for i in range(p.shape[1]):
             out[e, i] = min_uav_distance_k(p[e], alive[e], i)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _collisions_loop(m, p0, p1, alive, dmin, uavs, kind, other, t, p_hit):
     for e in range(p0.shape[0]):
         collisions_k(

@@ -1,0 +1,14 @@
+"""No NaN, ever: 1e6 aircraft-substeps of random and adversarial inputs (all modes).
+
+``scripts/fuzz_finite.py`` runs 1e7 of them.
+"""
+
+import pytest
+
+from uav_subsume_env.testing import fuzz_finite
+
+
+@pytest.mark.parametrize("mode", ["residual", "guidance", "surfaces"])
+def test_adversarial_inputs_stay_finite(mode):
+    stats = fuzz_finite(mode, 32, 8, 340_000, seed=1)
+    assert stats["aircraft_substeps"] >= 340_000
