@@ -37,7 +37,6 @@ from uav_subsume_env._jit import kernel
 from uav_subsume_env.rotations import (
     quat_from_matrix_k,
     quat_make_continuous_k,
-    quat_rotate,
     quat_rotate_k,
 )
 
@@ -387,11 +386,3 @@ class ReferenceGovernor:
             ref,
         )
         return ref
-
-
-def _qrot(q: tuple, v: tuple) -> tuple:
-    """``quat_rotate`` on component tuples (kept for envs/core.py until its rewrite)."""
-    q = np.stack(np.broadcast_arrays(*q), -1)
-    v = np.stack(np.broadcast_arrays(*v), -1)
-    r = quat_rotate(q, v)
-    return r[..., 0], r[..., 1], r[..., 2]

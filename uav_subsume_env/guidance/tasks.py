@@ -1598,16 +1598,3 @@ def residual_task(
     return LayerOutput(q, w, act), ResidualState(
         qp[:, 0], FilterState(x[:, 0], xd[:, 0], init[:, 0])
     )
-
-
-# -------------------------------------------------- envs/core.py compat (temporary)
-
-
-def _cols(a: FloatArray) -> tuple[FloatArray, ...]:
-    """The columns of an (n, k) array (kept for envs/core.py until its rewrite)."""
-    return tuple(a[:, i] for i in range(a.shape[1]))
-
-
-def _stack(cols: tuple) -> FloatArray:
-    """(n, k) array of k column arrays (kept for envs/core.py until its rewrite)."""
-    return np.stack(np.broadcast_arrays(*cols), -1)
