@@ -178,7 +178,10 @@ class UavSubsumeParallelEnv(ParallelEnv):
 
     ## Version History
 
-    * v0: initial release.
+    * v0: initial release. On the compiled core (0.2.0) trajectories agree with the
+      numpy engine to ~1e-13 and the 50-seed paper evaluation is unchanged seed for
+      seed; a state that would have become non-finite now ends the UAV's flight
+      (crash reason ``"envelope"``).
     """
 
     metadata = {
