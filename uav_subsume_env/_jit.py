@@ -14,6 +14,14 @@ Every per-aircraft kernel and every compiled loop of the project is ``@kernel``:
   the driver made it one function that took ~150 s to compile; separately compiled
   kernels compile in seconds each and are cached per module.
 
+``@kernel_inline`` (the same flags, ``inline="always"``) is only for the small
+internal kernels of a module that one of its entry kernels calls (a task into the
+guidance step, a force term into the RK4 step): an out-of-line call copies every
+array of its NamedTuple arguments (~9 machine words each), which costs more than
+the work of a small kernel; inlined into its entry kernel it costs nothing, for a
+few seconds more compile of that kernel. Never on the rotations or on an entry
+kernel that the driver calls (the compile time would explode again).
+
 With ``NUMBA_DISABLE_JIT=1`` the same source runs as plain Python.
 """
 
@@ -30,3 +38,10 @@ F = TypeVar("F", bound=Callable)
 def kernel(fn: F) -> F:
     """Compile ``fn`` with the project's flags (see the module docstring)."""
     return njit(cache=True, error_model="numpy", _nrt=False, nogil=True)(fn)
+
+
+def kernel_inline(fn: F) -> F:
+    """:func:`kernel`, inlined into its callers at the Numba IR level (see above)."""
+    return njit(
+        cache=True, error_model="numpy", _nrt=False, nogil=True, inline="always"
+    )(fn)

@@ -45,7 +45,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uav_subsume_env._jit import kernel
+from uav_subsume_env._jit import kernel, kernel_inline
 from uav_subsume_env.dynamics.airframe import AEROSONDE_50, Airframe, AirframeParams
 from uav_subsume_env.dynamics.fixedwing import (
     control_terms_k,
@@ -464,7 +464,7 @@ def autopilot_step_k(
     st.saturated[i, 3] = sat != 0.0
 
 
-@kernel
+@kernel_inline
 def _wind_frame_rate(ap, st, i, x, ct):
     """``w_bw_w = [-alpha_dot sin(beta), -alpha_dot cos(beta), beta_dot]`` (§1.3).
 

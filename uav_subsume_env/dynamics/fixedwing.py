@@ -50,7 +50,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uav_subsume_env._jit import kernel
+from uav_subsume_env._jit import kernel, kernel_inline
 from uav_subsume_env.dynamics.airframe import Airframe, AirframeParams
 from uav_subsume_env.rotations import (
     quat_from_euler,
@@ -202,7 +202,7 @@ class AircraftControlTerms(NamedTuple):
 # Per-aircraft kernels
 
 
-@kernel
+@kernel_inline
 def air_velocity_k(x, wind_n, vr_b):
     """Air-relative velocity ``vr_b = v_b - R_n_b wind_n`` (PHYSICS §1.3) into vr_b."""
     quat_rotate_inverse_k(x[6:10], wind_n, vr_b)  # wind in b
@@ -211,7 +211,7 @@ def air_velocity_k(x, wind_n, vr_b):
     vr_b[2] = x[5] - vr_b[2]
 
 
-@kernel
+@kernel_inline
 def air_terms_k(vr_b, Va_floor):
     """Air data of the air-relative velocity vr_b (PHYSICS §1.3).
 
@@ -245,7 +245,7 @@ def air_data_k(x, wind_n, gust_b, vr_b):
     return Va, alpha, beta
 
 
-@kernel
+@kernel_inline
 def lift_drag_k(af, alpha, sin_a, cos_a, q_c_2Va, delta_e):
     """Stall-blended lift and drag coefficients ``(C_L, C_D)`` (PHYSICS §2.2).
 
@@ -279,7 +279,7 @@ def lift_drag_k(af, alpha, sin_a, cos_a, q_c_2Va, delta_e):
     return C_L, C_D
 
 
-@kernel
+@kernel_inline
 def side_moment_coefficients_k(
     af, alpha, beta, p_b_2Va, q_c_2Va, r_b_2Va, delta_e, delta_a, delta_r
 ):
@@ -318,7 +318,7 @@ def side_moment_coefficients_k(
     return C_Y, C_ell, C_m, C_n
 
 
-@kernel
+@kernel_inline
 def propulsion_k(af, Va, Va2, delta_t):
     """McLain motor and propeller (PHYSICS §2.3): ``(T_p, Q_p)`` [N, N m].
 
@@ -343,7 +343,7 @@ def propulsion_k(af, Va, Va2, delta_t):
     return T_p, Q_p
 
 
-@kernel
+@kernel_inline
 def forces_moments_k(af, x, delta, vr_b, f_b, tau_b):
     """Total body force (gravity, aerodynamics, thrust) and moment about the CG.
 
@@ -378,7 +378,7 @@ def forces_moments_k(af, x, delta, vr_b, f_b, tau_b):
     return Va, alpha, beta
 
 
-@kernel
+@kernel_inline
 def rigid_body_k(af, x, f_b, tau_b, x_dot):
     """Rigid-body state derivative for body force and moment (PHYSICS §2.1).
 
@@ -408,7 +408,7 @@ def rigid_body_k(af, x, f_b, tau_b, x_dot):
     )
 
 
-@kernel
+@kernel_inline
 def derivatives_k(af, x, delta, wind_n, gust_b, x_dot):
     """State derivative ``x_dot (13,)`` with controls and wind (PHYSICS §2)."""
     vr_b, f_b, tau_b = x_dot[0:3], x_dot[3:6], x_dot[10:13]  # scratch until the end
@@ -456,7 +456,7 @@ def rk4_step_k(af, x, delta, wind_n, gust_b, dt, work, x_out):
     quat_normalize_k(x_out[6:10], x_out[6:10])
 
 
-@kernel
+@kernel_inline
 def q_bw_k(alpha, beta, out):
     """q_bw (rotates w into b, §1.3): ``[cos(a/2), 0, -sin(a/2), 0] (x) [cos(b/2), 0, 0,
     sin(b/2)] = [ca cb, -sa sb, -sa cb, ca sb]`` into out (4,)."""
@@ -468,7 +468,7 @@ def q_bw_k(alpha, beta, out):
     out[3] = ca * sb
 
 
-@kernel
+@kernel_inline
 def thrust_inverse_k(af, Va, Va2, T, T0):
     """Throttle in [0, 1] giving thrust T at airspeed Va (inverts :func:`propulsion_k`).
 
@@ -491,7 +491,7 @@ def thrust_inverse_k(af, Va, Va2, T, T0):
     return min(max(delta_t, 0.0), 1.0)
 
 
-@kernel
+@kernel_inline
 def control_terms_k(af, x, wind_n, delta_t_prev, Va_min, vr_b):
     """Air data, moment and airspeed model terms of one aircraft (§5.3, §5.5).
 
@@ -546,7 +546,7 @@ def control_terms_k(af, x, wind_n, delta_t_prev, Va_min, vr_b):
     )
 
 
-@kernel
+@kernel_inline
 def moment_allocation_k(af, Va, alpha, beta, w_nb_b, Q_p, tau0, B):
     """Affine moment model ``tau_b = tau0 + B [delta_a, delta_e, delta_r]`` (§5.3).
 

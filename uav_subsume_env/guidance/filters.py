@@ -31,7 +31,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uav_subsume_env._jit import kernel
+from uav_subsume_env._jit import kernel, kernel_inline
 
 __all__ = [
     "FilterState",
@@ -70,7 +70,7 @@ class FilterState(NamedTuple):
 # --------------------------------------------------------------------------- kernels
 
 
-@kernel
+@kernel_inline
 def filter_coefficients_k(omega_f, dt, zeta, semi_implicit):
     """``(a, b, c, d, e, f)`` of one step (see :func:`filter_coefficients`); no checks.
 
@@ -115,7 +115,7 @@ def filter_update(x, x_dot, u, init, coef):
     return a * x + b * x_dot + e * u, c * x + d * x_dot + f * u
 
 
-@kernel
+@kernel_inline
 def filter_step_k(x, x_dot, init, u, coef):
     """One step of the m filters of one aircraft, in place.
 

@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uav_subsume_env._jit import kernel
+from uav_subsume_env._jit import kernel, kernel_inline
 from uav_subsume_env.rotations import (
     quat_from_matrix_k,
     quat_make_continuous_k,
@@ -131,17 +131,17 @@ class GovernorKernelState(NamedTuple):
         )  # fmt: skip
 
 
-@kernel
+@kernel_inline
 def _wrap(a):
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@kernel
+@kernel_inline
 def _clip(x, lo, hi):
     return min(max(x, lo), hi)
 
 
-@kernel
+@kernel_inline
 def _sign(x):
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 

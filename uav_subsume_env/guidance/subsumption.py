@@ -57,7 +57,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uav_subsume_env._jit import kernel
+from uav_subsume_env._jit import kernel, kernel_inline
 from uav_subsume_env.rotations import (
     IDENTITY,
     mat_t_vec_k,
@@ -462,7 +462,7 @@ def _residual_arrays(
 # --------------------------------------------------------------------------- kernels
 
 
-@kernel
+@kernel_inline
 def _append_k(q_na, w_na_a, active, q_l, w_l, R_l, q_new, w_new):
     """One more factor of eq. 18 and term of eq. 19; exact pass-through if inactive.
 
@@ -590,7 +590,7 @@ def compose_k(gp, codes, slots, sens, i, dt, gs, residuals_i, out):
         out.w_nd_d[i, k] = out.w_frames[i, L - 1, k]
 
 
-@kernel
+@kernel_inline
 def _speed_gated(codes, activity_i):
     """A safety layer (collision, ground) above the lowest residual slot is active."""
     below = False
@@ -607,7 +607,7 @@ def _speed_gated(codes, activity_i):
     return False
 
 
-@kernel
+@kernel_inline
 def _waypoint_out(gs, i, out):
     out.arrived[i] = gs.arrived[i]
     out.wp_index[i] = gs.wp_index[i]

@@ -47,7 +47,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uav_subsume_env._jit import kernel
+from uav_subsume_env._jit import kernel, kernel_inline
 from uav_subsume_env.rotations import (
     IDENTITY,
     cross_k,
@@ -693,7 +693,7 @@ def _set_identity(q_out, w_out):
     w_out[0], w_out[1], w_out[2] = 0.0, 0.0, 0.0
 
 
-@kernel
+@kernel_inline
 def _los_rate_k(axis, s, q_l, R_a_n, w_na_a, x_a, x_dot_n, min_norm, work, i, w_out):
     """Line-of-sight rate of a frame that keeps x on its axis ``axis`` (eqs. 7, 9, 13).
 
@@ -719,7 +719,7 @@ def _los_rate_k(axis, s, q_l, R_a_n, w_na_a, x_a, x_dot_n, min_norm, work, i, w_
 # ------------------------------------------------------------------------- waypoint
 
 
-@kernel
+@kernel_inline
 def waypoint_switch_k(waypoints_n, R_sw, count, index, arrived, i, p_n):
     """Advance aircraft i's waypoint when inside its switch radius (PHYSICS §6.2).
 
@@ -744,7 +744,7 @@ def waypoint_switch_k(waypoints_n, R_sw, count, index, arrived, i, p_n):
             index[i] = idx + 1
 
 
-@kernel
+@kernel_inline
 def waypoint_task_k(gp, work, i, q_na, w_na_a, p_n, v_n, p_wp_n, q_out, w_out):
     """Waypoint tracking, eqs. 4-7 (task 3), with the roll-free e-frame of §6.2.
 
@@ -861,7 +861,7 @@ def _cpa(r0, r1, r2, u0, u1, u2):
     return t, math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
 
 
-@kernel
+@kernel_inline
 def collision_task_k(
     gp, sens, i, latch_id, latch_is_uav, latch_sign, work, q_na, w_na_a, q_out, w_out
 ):
@@ -1016,7 +1016,7 @@ def collision_task_k(
 # --------------------------------------------------------------------------- ground
 
 
-@kernel
+@kernel_inline
 def ground_task_k(gp, sens, i, ground_active, work, q_na, w_na_a, q_out, w_out):
     """Ground avoidance, eqs. 12-15 (task 1), eq. 13 corrected (PHYSICS §6.6).
 
@@ -1067,7 +1067,7 @@ def ground_task_k(gp, sens, i, ground_active, work, q_na, w_na_a, q_out, w_out):
 # ----------------------------------------------------------------------------- wind
 
 
-@kernel
+@kernel_inline
 def wind_task_k(
     gp, sens, i, dt, wind_x, wind_x_dot, wind_init, work, q_na, w_na_a, q_out, w_out
 ):
@@ -1157,7 +1157,7 @@ def _clip_rotvec_k(max_angle, rotvec, out):
     _set3(out, r0 * scale, r1 * scale, r2 * scale)
 
 
-@kernel
+@kernel_inline
 def residual_task_k(
     gp, i, r, dt, res_q_prev, res_x, res_x_dot, res_init, work, rotvec, q_out, w_out
 ):
