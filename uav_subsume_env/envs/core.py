@@ -766,6 +766,7 @@ class Simulator:
         #: makes one compiled call per substep instead of one per call (slower), and
         #: every property describes the substep just done when it is called
         self.substep_hook: Any = None
+        self._entry: Any = None  # see _driver
 
     # ------------------------------------------------------------------ properties
     @property
@@ -1115,6 +1116,7 @@ class Simulator:
             )
         st.wind_n[amask] = w[amask]
         self._is_reset = True
+        self._entry = None  # state arrays may have been replaced
         self._sense()
 
     def _sense(self) -> None:
@@ -1235,14 +1237,14 @@ class Simulator:
         calls = [(0, K)] if hook is None else [(k, 1) for k in range(K)]
         for k0, k_n in calls:
             w.reserve(k_n)
-            _over_envs(
-                _run_envs, self.n_envs, k_n, k0, k0 == 0, mode, shadow,
-                bool(propagate), marg, self._cp, self._af, ap.params, ap.state,
-                g.params, g.codes, g.slots, g.kstate, self._gout, gv.params, gv.kstate,
-                self._ref, w.kernel_params, w.state, w.noise, w.noise_pos,
-                self.world.arrays, self._box.params, self._st, self._sens, res, Vd_arr,
-                qc, wc, wdc, surf,
+            args = (
+                k_n, k0, k0 == 0, mode, shadow, bool(propagate), marg, self._cp,
+                self._af, ap.params, ap.state, g.params, g.codes, g.slots, g.kstate,
+                self._gout, gv.params, gv.kstate, self._ref, w.kernel_params, w.state,
+                w.noise, w.noise_pos, self.world.arrays, self._box.params, self._st,
+                self._sens, res, Vd_arr, qc, wc, wdc, surf,
             )  # fmt: skip
+            _over_envs(self._driver(args), self.n_envs, *args)
             if hook is not None:
                 self._has_out = mode == _MODE_GUIDANCE or shadow
                 self._lazy = {}
@@ -1253,6 +1255,26 @@ class Simulator:
         return StepSummary(
             st.acc_crashed.copy(), st.acc_arrived.copy(), st.acc_margin.copy()
         )
+
+    def _driver(self, args: tuple) -> Any:
+        """The compiled driver for these argument types.
+
+        Numba's dispatcher spends ~60 us per call typing the ~200 arrays of the
+        arguments (a third of a 7-UAV agent step). Their types cannot change between
+        resets (every per-call array is made float64, C-contiguous, of a fixed
+        dimension above; the state arrays are replaced only by a reset), so the first
+        call after a reset goes through the dispatcher and later ones call the
+        compiled entry point of the same overload directly.
+        """
+        if self._entry is not None:
+            return self._entry
+        over = getattr(_run_envs, "overloads", None)
+        if over is None:  # NUMBA_DISABLE_JIT=1: plain Python
+            return _run_envs
+        key = tuple(_run_envs.typeof_pyval(a) for a in (0, 1, *args))
+        _run_envs.compile(key)  # or load it from the cache; no-op when compiled
+        self._entry = over[key].entry_point
+        return self._entry
 
     def _rows(self, a: Any, k: int, name: str) -> FloatArray:
         a = np.asarray(a, np.float64)
