@@ -768,6 +768,12 @@ class Simulator:
         self.substep_hook: Any = None
         self._entry: Any = None  # see _driver
 
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_entry"] = None  # a compiled entry point; found again after unpickling
+        state["_lazy"] = {}
+        return state
+
     # ------------------------------------------------------------------ properties
     @property
     def n_residual_slots(self) -> int:
