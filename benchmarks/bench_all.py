@@ -114,7 +114,6 @@ def main() -> None:
     s = a.seconds
     T = n_threads()
     rows = []
-    os.environ["NUMBA_NUM_THREADS"] = str(T)
     rows.append(("physics alone, 1,000 aircraft, 1 thread [substeps/s]",
                  physics_alone(s)))  # fmt: skip
     rows.append(("closed loop, 1 env x 7 UAVs, 1 thread", closed_loop(1, s)))

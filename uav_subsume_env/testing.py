@@ -174,6 +174,7 @@ def fuzz_finite(
     flown = 0
     crashes: dict[str, int] = {}
     while flown < aircraft_substeps:
+        flown += int(np.count_nonzero(sim.alive))  # aircraft that fly this substep
         if mode == "residual":
             r = rng.normal(size=(n, 2, 3))
             r /= np.linalg.norm(r, axis=-1, keepdims=True)
@@ -191,7 +192,6 @@ def fuzz_finite(
             d = np.where(rng.random((n, 4)) < 0.2, rng.uniform(-dm, dm, (n, 4)), d)
             d[:, 3] = np.clip(d[:, 3], 0.0, 1.0)
             sim.substep(surfaces=d)
-        flown += int(np.count_nonzero(sim.alive)) or n
         x = np.asarray(sim.x)
         assert np.all(np.isfinite(x)), f"{mode}: non-finite state"
         assert np.all(np.isfinite(np.asarray(sim.delta))), f"{mode}: non-finite delta"

@@ -12,3 +12,7 @@ from uav_subsume_env.testing import fuzz_finite
 def test_adversarial_inputs_stay_finite(mode):
     stats = fuzz_finite(mode, 32, 8, 340_000, seed=1)
     assert stats["aircraft_substeps"] >= 340_000
+    # the inputs are hard enough to throw aircraft out of the envelope (what used to
+    # become NaN), and every such aircraft is reported with that reason
+    assert stats["crashes"].get("envelope", 0) > 0, stats
+    assert set(stats["crashes"]) <= {"ground", "building", "uav", "envelope"}, stats

@@ -648,7 +648,7 @@ def _sense_envs(e_start, e_stop, cp, m, box, gks, st, sens):
         _sense_env(cp, m, box, gks, st, sens, e)
 
 
-_POOL: ThreadPoolExecutor | None = None
+_POOLS: dict[int, ThreadPoolExecutor] = {}  # by thread count
 
 
 def n_threads() -> int:
@@ -661,15 +661,15 @@ def _over_envs(fn: Any, E: int, *args: Any) -> None:
     per thread (the kernels release the GIL). Env e runs in one thread, in a fixed
     order, and shares no mutable state with the others: its result does not depend
     on the thread count or on the batch."""
-    global _POOL
     T = min(n_threads(), E)
     if T <= 1 or E < 4:
         fn(0, E, *args)
         return
-    if _POOL is None or _POOL._max_workers < T:  # noqa: SLF001
-        _POOL = ThreadPoolExecutor(max_workers=T, thread_name_prefix="uav-core")
+    pool = _POOLS.get(T)
+    if pool is None:  # T - 1 workers: the calling thread takes the first block
+        pool = _POOLS[T] = ThreadPoolExecutor(T - 1, thread_name_prefix="uav-core")
     cuts = [E * t // T for t in range(T + 1)]
-    futs = [_POOL.submit(fn, cuts[t], cuts[t + 1], *args) for t in range(1, T)]
+    futs = [pool.submit(fn, cuts[t], cuts[t + 1], *args) for t in range(1, T)]
     fn(cuts[0], cuts[1], *args)
     for f in futs:
         f.result()
@@ -945,23 +945,7 @@ class Simulator:
         if not self._has_out:
             return None
         if "gout" not in self._lazy:
-            g = self._gout
-            self._lazy["gout"] = GuidanceOutput(
-                q_nd=g.q_nd.copy(),
-                w_nd_d=g.w_nd_d.copy(),
-                w_nd_d_dot=g.w_nd_d_dot.copy(),
-                Vd=g.Vd.copy(),
-                activity=g.activity.copy(),
-                arrived=g.arrived.copy(),
-                wp_index=g.wp_index.copy(),
-                p_wp_n=g.p_wp_n.copy(),
-                collision_id=g.collision_id.copy(),
-                collision_is_uav=g.collision_is_uav.copy(),
-                collision_sign=g.collision_sign.copy(),
-                layers=self.layers,
-                q_frames=g.q_frames.copy(),
-                w_frames=g.w_frames.copy(),
-            )
+            self._lazy["gout"] = self._gout.output(self.layers, copy=True)
         return self._lazy["gout"]
 
     @property

@@ -278,6 +278,15 @@ class GuidanceKernelOut(NamedTuple):
     collision_is_uav: BoolArray
     collision_sign: FloatArray
 
+    def output(self, layers: tuple[str, ...], copy: bool = False) -> GuidanceOutput:
+        """The public :class:`GuidanceOutput` of these arrays (copies if ``copy``,
+        for arrays that the next compiled call overwrites)."""
+        f = (lambda a: a.copy()) if copy else (lambda a: a)
+        return GuidanceOutput(
+            layers=layers,
+            **{k: f(getattr(self, k)) for k in GuidanceOutput._fields if k != "layers"},
+        )
+
     @classmethod
     def empty(cls, n: int, L: int) -> GuidanceKernelOut:
         """Output arrays for n aircraft and L layers."""
@@ -984,22 +993,7 @@ class SubsumptionGuidance:
             Vd_arr,
             out,
         )
-        return GuidanceOutput(
-            q_nd=out.q_nd,
-            w_nd_d=out.w_nd_d,
-            w_nd_d_dot=out.w_nd_d_dot,
-            Vd=out.Vd,
-            activity=out.activity,
-            arrived=out.arrived,
-            wp_index=out.wp_index,
-            p_wp_n=out.p_wp_n,
-            collision_id=out.collision_id,
-            collision_is_uav=out.collision_is_uav,
-            collision_sign=out.collision_sign,
-            layers=self.layers,
-            q_frames=out.q_frames,
-            w_frames=out.w_frames,
-        )
+        return out.output(self.layers)
 
     def _check(self, inp: GuidanceInput) -> None:
         n = self.n
