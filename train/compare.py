@@ -274,7 +274,7 @@ def compare(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m train.compare``."""
-    from uav_subsume_env.cli import parse_override
+    from uav_subsume_env.overrides import parse_override
 
     p = argparse.ArgumentParser(
         prog="python -m train.compare",

@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import TrainConfig
+from .final_eval import final_evaluation
 
 __all__ = ["RLLIB_ALGOS", "build_algorithm_config", "train_rllib", "save_checkpoint"]
 
@@ -358,8 +359,6 @@ def train_rllib(
     if history:
         result_d["eval_history"] = history
     if cfg.eval.final_episodes:
-        from .cli import final_evaluation
-
         result_d["final_eval"] = final_evaluation(
             cfg, f"rllib:{final}", _eval_overrides(cfg), run_dir, verbose=verbose
         )

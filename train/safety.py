@@ -194,7 +194,7 @@ def format_table(rows: Sequence[SafetyRow]) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """CLI options of ``python -m train.safety``."""
-    from uav_subsume_env.cli import parse_override
+    from uav_subsume_env.overrides import parse_override
 
     p.add_argument("--scenario", default="trap", help="scenario (default trap)")
     p.add_argument("--seeds", type=int, default=16, help="episodes per cell")

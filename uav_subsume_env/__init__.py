@@ -42,15 +42,22 @@ __all__ = [
 
 
 def register_gym_ids() -> None:
-    """Register the Gymnasium ids of :data:`GYM_IDS` (done on import; idempotent)."""
+    """Register the Gymnasium ids of :data:`GYM_IDS` (done on import; idempotent).
+
+    Each id is a :class:`~uav_subsume_env.envs.single.UavSubsumeSingleEnv` whose
+    other UAVs fly the baseline (``others=SubsumptionPolicy.for_env``; give
+    ``others=`` to ``gymnasium.make`` to fly them otherwise).
+    """
     import gymnasium
+
+    from .agents import SubsumptionPolicy
 
     for env_id, kwargs in GYM_IDS.items():
         if env_id not in gymnasium.registry:
             gymnasium.register(
                 id=env_id,
                 entry_point="uav_subsume_env.envs.single:UavSubsumeSingleEnv",
-                kwargs=dict(kwargs),
+                kwargs={**kwargs, "others": SubsumptionPolicy.for_env},
                 disable_env_checker=False,
             )
 

@@ -2,7 +2,10 @@
 
 Subcommands: ``evaluate`` (many seeded episodes in parallel; JSON, CSV and a table),
 ``render`` (figures and an animation of one seeded episode), ``scenarios`` (the
-registered scenarios) and ``demo`` (the physics demo).
+registered scenarios), ``demo`` (the physics demo) and, from a checkout, ``train``
+(the options of ``python -m train``; the training code in ``train/`` is not
+installed with the package, and this package does not import it: it is looked up
+when the parser is built).
 
 Bad arguments give a one-line error and exit status 2, never a traceback.
 """
@@ -10,13 +13,19 @@ Bad arguments give a one-line error and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import functools
+import importlib
+import importlib.machinery
+import importlib.util
 import json
 import math
 import sys
 from pathlib import Path
+from types import ModuleType
 from typing import Any, NoReturn
 
 from uav_subsume_env import demo
+from uav_subsume_env.overrides import parse_override
 
 #: One-line descriptions of the built-in scenarios (others: built from their fields).
 SCENARIO_DESCRIPTIONS: dict[str, str] = {
@@ -79,21 +88,6 @@ def _jitter(text: str) -> tuple[float, float, float]:
         )
     vals += [0.0] * (3 - len(vals))
     return (vals[0], vals[1], math.radians(vals[2]))
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE`` (argparse type); VALUE parsed as JSON when it can be (numbers,
-    lists as tuples, true, objects), else kept as the string."""
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    try:
-        parsed = json.loads(value)
-    except json.JSONDecodeError:
-        parsed = value
-    if isinstance(parsed, list):
-        parsed = tuple(parsed)
-    return key.strip(), parsed
 
 
 def _add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -170,9 +164,9 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _check_scenario(name: str) -> None:
-    import uav_subsume_env
+    from uav_subsume_env.envs.scenario import list_scenarios
 
-    names = uav_subsume_env.list_scenarios()
+    names = list_scenarios()
     if name not in names:
         raise ValueError(f"unknown scenario {name!r}; registered: {', '.join(names)}")
 
@@ -301,10 +295,9 @@ def run_render(args: argparse.Namespace) -> int:
 
 def run_scenarios(args: argparse.Namespace) -> int:
     """``uav-subsume scenarios``: one line per registered scenario."""
-    import uav_subsume_env
-    from uav_subsume_env.envs.scenario import get_scenario
+    from uav_subsume_env.envs.scenario import get_scenario, list_scenarios
 
-    names = uav_subsume_env.list_scenarios()
+    names = list_scenarios()
     width = max(len(n) for n in names)
     for name in names:
         desc = SCENARIO_DESCRIPTIONS.get(name)
@@ -445,38 +438,101 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_demo_arguments(p_demo)
     p_demo.set_defaults(func=demo.run_demo)
 
-    p_train = sub.add_parser(
-        "train",
-        help="train a residual layer with stable-baselines3 or RLlib (from a checkout)",
-        description="Train a residual task (PPO/SAC/...) from a config file in "
-        "train/configs/ with stable-baselines3, or with RLlib on Ray (--backend "
-        "rllib); same options as 'python -m train'. Needs the checkout's "
-        "train/ folder on the path (run from the repository root).",
-    )
-    if (Path.cwd() / "train" / "cli.py").is_file() and str(Path.cwd()) not in sys.path:
-        sys.path.insert(0, str(Path.cwd()))  # a checkout: train/ is not installed
     try:
-        from train.cli import add_arguments as _train_args
-        from train.cli import run as _train_run
-    except ImportError:
-        p_train.set_defaults(func=_train_missing)
+        train_cli, why = _training_cli(), TRAIN_MISSING
+    except Exception as exc:  # there, but broken: other commands still work
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        train_cli = None
+        why = f"uav-subsume train: error: the training code does not import: {msg}"
+    if train_cli is None:
+        # any arguments, --help included, get the one line saying why not
+        p_train = sub.add_parser(
+            "train",
+            help="train a residual layer (needs the training code of a checkout)",
+            add_help=False,
+        )
+        p_train.set_defaults(
+            func=functools.partial(_train_unavailable, why), any_arguments=True
+        )
     else:
-        _train_args(p_train)
-        p_train.set_defaults(func=_train_run)
+        p_train = sub.add_parser(
+            "train",
+            help="train a residual layer with stable-baselines3 or RLlib (from a "
+            "checkout)",
+            description="Train a residual task (PPO/SAC/...) from a config file in "
+            "train/configs/ with stable-baselines3, or with RLlib on Ray (--backend "
+            "rllib); same options as 'python -m train'. Needs the checkout's "
+            "train/ folder (run from the repository root).",
+        )
+        train_cli.add_arguments(p_train)
+        p_train.set_defaults(func=train_cli.run)
     return parser
 
 
-def _train_missing(args: argparse.Namespace) -> int:
-    raise FileNotFoundError(
-        "the train/ folder is not importable: run from the repository root "
-        "(python -m train --help)"
-    )
+#: What ``uav-subsume train`` prints where the training code is not there.
+TRAIN_MISSING = (
+    "uav-subsume train needs the training code, which is not installed with the "
+    "package: clone the repository and run `python -m train ...` (or `uav-subsume "
+    "train ...`) from its root"
+)
+
+
+def _training_cli() -> ModuleType | None:
+    """The checkout's training command line ``train.cli`` (``add_arguments``,
+    ``run``), or None where there is none.
+
+    ``train/`` is not installed with the package. It is used where ``train`` is
+    importable as it is (``PYTHONPATH``, ``python -m uav_subsume_env.cli`` from the
+    repository root), else where the current directory is a checkout (``train/``
+    beside ``uav_subsume_env/``): the package is then loaded from there under its
+    own name, without adding the directory to the import path.
+    """
+    try:
+        found = importlib.util.find_spec("train") is not None
+    except (ImportError, ValueError):
+        found = False
+    if not found:
+        here = Path.cwd()
+        if not (
+            (here / "train" / "cli.py").is_file()
+            and (here / "uav_subsume_env").is_dir()
+        ):
+            return None
+        spec = importlib.machinery.PathFinder.find_spec("train", [str(here)])
+        if spec is None or spec.loader is None:
+            return None
+        package = importlib.util.module_from_spec(spec)
+        sys.modules["train"] = package
+        try:
+            spec.loader.exec_module(package)
+        except BaseException:
+            sys.modules.pop("train", None)
+            raise
+    try:
+        train_cli = importlib.import_module("train.cli")
+    except ModuleNotFoundError as exc:
+        if exc.name in ("train", "train.cli"):
+            return None  # a ``train`` package that is not this project's
+        raise
+    if not (
+        callable(getattr(train_cli, "add_arguments", None))
+        and callable(getattr(train_cli, "run", None))
+    ):
+        return None
+    return train_cli
+
+
+def _train_unavailable(why: str, args: argparse.Namespace) -> int:
+    print(why, file=sys.stderr)
+    return 2
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the process exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra and not getattr(args, "any_arguments", False):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

@@ -48,3 +48,31 @@ def test_surfaces_single_id_others_fly_baseline():
     o, _ = env.reset(seed=0)
     o, r, te, tr, _ = env.step(env.action_space.sample())
     assert env.observation_space.contains(o)
+
+
+def test_single_env_is_given_the_policy_of_the_others():
+    """The env layer imports no policy: the caller passes ``others`` (the ids pass
+    the baseline), needed outside the residual mode."""
+    from uav_subsume_env.agents import SubsumptionPolicy
+    from uav_subsume_env.envs.single import UavSubsumeSingleEnv
+
+    assert gym.spec("uav_subsume_env/City-v0").kwargs["others"] == (
+        SubsumptionPolicy.for_env
+    )
+    with pytest.raises(ValueError, match="others="):
+        UavSubsumeSingleEnv("city", action_mode="surfaces", n_uavs=2, **FAST)
+    built = []
+
+    def others(par):
+        built.append(par)
+        return SubsumptionPolicy.for_env(par)
+
+    env = UavSubsumeSingleEnv(
+        "city", action_mode="surfaces", n_uavs=2, others=others, **FAST
+    )
+    env.reset(seed=0)
+    o, *_ = env.step(env.action_space.sample())
+    env.step(env.action_space.sample())
+    assert built == [env.par]
+    assert env.observation_space.contains(o)
+    UavSubsumeSingleEnv("paper", learner=3, **FAST).close()  # residual: zeros

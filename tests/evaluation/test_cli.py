@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import csv
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -86,3 +89,42 @@ def test_help_is_complete(command, capsys):
     assert e.value.code == 0
     text = capsys.readouterr().out
     assert text.count("--") >= (2 if command == "scenarios" else 4)
+
+
+ROOT = Path(__file__).resolve().parents[2]
+# -I: the current directory is not on the import path, as for the console script
+_MAIN = "from uav_subsume_env.cli import main; raise SystemExit(main())"
+
+
+def _cli(args, cwd):
+    return subprocess.run(
+        [sys.executable, "-I", "-c", _MAIN, *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_train_from_a_checkout_has_the_training_options():
+    out = _cli(["train", "--help"], ROOT)
+    assert out.returncode == 0, out.stderr
+    assert "--config" in out.stdout and "--backend" in out.stdout
+
+
+@pytest.mark.parametrize(
+    "args", [["train", "--config", "x.toml"], ["train", "--help"], ["train"]]
+)
+def test_train_outside_a_checkout_says_how_in_one_line(args, tmp_path):
+    out = _cli(args, tmp_path)
+    assert out.returncode != 0
+    err = out.stderr.strip().splitlines()
+    assert len(err) == 1, err
+    assert "clone the repository" in err[0] and "python -m train" in err[0]
+    assert out.stdout == ""
+
+
+def test_other_commands_outside_a_checkout(tmp_path):
+    out = _cli(["scenarios"], tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "paper" in out.stdout

@@ -82,7 +82,7 @@ def make_parallel_env(config: Mapping[str, Any]) -> Any:
     Raises:
         ValueError: a missing ``scenario`` or unknown keys.
     """
-    import uav_subsume_env
+    from .parallel import parallel_env
 
     cfg = dict(config)
     bad = sorted(set(cfg) - {"scenario", "overrides"})
@@ -95,7 +95,7 @@ def make_parallel_env(config: Mapping[str, Any]) -> Any:
     ov = {k: _tuples(v) for k, v in dict(cfg.get("overrides") or {}).items()}
     if "rewards" in ov:
         ov["rewards"] = dict(ov["rewards"])
-    return uav_subsume_env.parallel_env(str(cfg["scenario"]), **ov)
+    return parallel_env(str(cfg["scenario"]), **ov)
 
 
 def _wrapper_class() -> type:

@@ -94,9 +94,9 @@ class EvalSpec:
 
 def make_env(spec: EvalSpec) -> Any:
     """The PettingZoo ParallelEnv of ``spec`` (scenario and overrides)."""
-    import uav_subsume_env
+    from uav_subsume_env.envs.parallel import parallel_env
 
-    return uav_subsume_env.parallel_env(spec.scenario, **dict(spec.overrides))
+    return parallel_env(spec.scenario, **dict(spec.overrides))
 
 
 def _resolve_engine(spec: EvalSpec, env: Any) -> str:

@@ -5,8 +5,9 @@ so the same object drives the PettingZoo env through the harness (``act(dict)``,
 forward pass for all live agents) and the training vector env
 (:class:`~uav_subsume_env.envs.vector.UavSubsumeVecEnv`), e.g. in ``train/safety.py``.
 
-Specs for :func:`~uav_subsume_env.evaluation.load_policy` (registered by
-:func:`register`):
+Specs for :func:`~uav_subsume_env.evaluation.load_policy` (the loaders of
+:data:`LOADERS`, which :mod:`.policies` registers; this module does not import the
+registry):
 
 - ``"sb3:PATH"`` (or ``"sb3:ALGO:PATH"``): a stable-baselines3 model saved by
   ``python -m train`` (``model.zip``; the algorithm is read from the ``model.json``
@@ -44,7 +45,6 @@ __all__ = [
     "RandomResidualPolicy",
     "AdversarialResidualPolicy",
     "LOADERS",
-    "register",
     "load_sb3_model",
 ]
 
@@ -312,9 +312,10 @@ def _load_adversarial(arg: str | None, env: Any) -> ArrayPolicy:
     return AdversarialResidualPolicy(env, arg or "ground")
 
 
-#: name -> (loader, description) for the evaluation policy registry.
+#: name -> (loader, description): registered in the evaluation policy registry by
+#: :mod:`.policies` (``sb3``, ``random_residual``, ``adversarial``).
 LOADERS: dict[str, tuple[Any, str]] = {
-    "sb3": (_load_sb3, "a saved stable-baselines3 residual model: sb3:PATH.zip"),
+    "sb3": (_load_sb3, "a saved stable-baselines3 model: sb3:PATH.zip"),
     "random_residual": (
         _load_random,
         "uniform random residual actions (random_residual[:SCALE])",
@@ -325,17 +326,6 @@ LOADERS: dict[str, tuple[Any, str]] = {
         "(adversarial:ground|obstacle)",
     ),
 }
-
-
-def register(overwrite: bool = True) -> None:
-    """Register the loaders of :data:`LOADERS` in the evaluation policy registry."""
-    from .policies import policy_names, register_policy
-
-    known = policy_names()
-    for name, (loader, desc) in LOADERS.items():
-        if name in known and not overwrite:
-            continue
-        register_policy(name, loader, desc, overwrite=True)
 
 
 def policies_for(specs: Sequence[str], env: Any) -> list[ArrayPolicy]:
@@ -359,6 +349,3 @@ class _ZeroArray(ArrayPolicy):
 
     def act_array(self, obs: NDArray) -> NDArray:
         return np.zeros((len(obs), self.action_dim))
-
-
-register(overwrite=False)

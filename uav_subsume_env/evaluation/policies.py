@@ -20,6 +20,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from .learned import LOADERS as _LEARNED_LOADERS
+
 __all__ = [
     "Policy",
     "PolicyLoader",
@@ -171,29 +173,10 @@ register_policy(
 )
 
 
-def _learned(name: str) -> PolicyLoader:
-    """Loader that imports :mod:`.learned` (SB3, torch) only when used."""
-
-    def loader(arg: str | None, env: Any) -> Policy:
-        from . import learned
-
-        return learned.LOADERS[name][0](arg, env)
-
-    return loader
-
-
-register_policy("sb3", _learned("sb3"), "a saved stable-baselines3 model: sb3:PATH.zip")
-register_policy(
-    "random_residual",
-    _learned("random_residual"),
-    "uniform random residual actions (random_residual[:SCALE])",
-)
-register_policy(
-    "adversarial",
-    _learned("adversarial"),
-    "max residual rotation toward the ground or nearest obstacle "
-    "(adversarial:ground|obstacle)",
-)
+# SB3 models, random and adversarial residuals: loaders owned by :mod:`.learned`
+# (light to import; SB3 and torch load when a model is)
+for _name, (_loader, _description) in _LEARNED_LOADERS.items():
+    register_policy(_name, _loader, _description)
 
 
 def _load_rllib(arg: str | None, env: Any) -> Policy:
