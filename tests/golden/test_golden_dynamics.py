@@ -165,16 +165,20 @@ def test_batch_equals_single_kernel_calls_bitwise(g):
     gains = rec.gain_sets()[1]
     batch = Autopilot(B, n, gains)
     single = Autopilot(B, n, gains)
-    d_i = np.empty(4)
+    d = np.empty((n, 4))
     for k in range(5):
         xs, wind_n, q_nd, w, wd, Vd, Vd_dot = rec.autopilot_inputs(g, k, 0, n)
         db = batch(xs, wind_n, q_nd, w, wd, Vd, rec.DT, Vd_dot)
-        for i in range(n):
+        Vd, Vd_dot = (
+            np.broadcast_to(Vd, (n,)).copy(),
+            np.broadcast_to(Vd_dot, (n,)).copy(),
+        )
+        for i in range(n):  # one aircraft per call, rows i .. i + 1
             autopilot_step_k(
-                single.params, single.state, i, xs[i], wind_n[i], q_nd[i], w[i],
-                wd[i], Vd[i], Vd_dot[i], rec.DT, d_i,
+                single.params, single.state, i, i + 1, xs, wind_n, q_nd, w, wd, Vd,
+                Vd_dot, rec.DT, d,
             )  # fmt: skip
-            assert np.array_equal(d_i, db[i])
+            assert np.array_equal(d[i], db[i])
     for a, b in zip(batch.state, single.state):
         assert np.array_equal(a, b)
 

@@ -25,15 +25,14 @@ Frames (PHYSICS.md §1): n = NED, b = body, w = wind, d = desired. ``q_ab`` rota
 b-vectors into a (``quat_to_matrix(q_ab) == R_b_a``); ``w_ab_c`` is the rate of b
 relative to a, expressed in c.
 
-The whole law for one aircraft is the compiled kernel :func:`autopilot_step_k`, which
-reads :class:`AutopilotParams` (airframe and gains) and reads and writes one row ``i``
-of the :class:`AutopilotState` arrays (first axis = aircraft). :class:`Autopilot` is
+The whole law for one aircraft is the compiled kernel :func:`autopilot_step_k` (run for
+the rows i0 <= i < i1, one aircraft at a time), which reads :class:`AutopilotParams`
+(airframe and gains) and reads and writes row ``i`` of the :class:`AutopilotState`
+arrays (first axis = aircraft). :class:`Autopilot` is
 the batched public API over a compiled loop of it; its ``params`` and ``state`` are
 what a compiled driver passes to the kernel directly. Every aircraft sees the same
 operations whatever n is, so a batch gives bitwise the same commands as single runs.
-As in ``fixedwing``, the kernel is ``inline="always"`` and ``error_model="numpy"``:
-called out of line, passing the state tuple of 25 arrays and its unpruned reference
-counts cost 1.1 us per aircraft, against 0.35 us inlined.
+The driver calls it once per env and substep for the env's aircraft.
 """
 
 from __future__ import annotations
@@ -315,14 +314,19 @@ def autopilot_state(n: int, delta_t: float = 0.5) -> AutopilotState:
 
 @kernel
 def autopilot_step_k(
-    ap, st, i, x, wind_n, q_nd, w_nd_d, w_nd_d_dot, Vd, Vd_dot, dt, delta
-):
-    """Control command of aircraft i for one step (PHYSICS §5.1-5.5).
+    ap, st, i0, i1, x_rows, wind_n_rows, q_nd_rows, w_nd_d_rows, w_nd_d_dot_rows,
+    Vd_rows, Vd_dot_rows, dt, delta_rows,
+):  # fmt: skip
+    """Control command of each aircraft i0 <= i < i1 for one step (PHYSICS §5.1-5.5),
+    one at a time; every input is an n-first array ``<name>_rows`` whose row i the
+    law reads as ``<name>`` (the loop is inside the kernel so that the driver makes
+    one call per env and substep, not one per aircraft: an out-of-line call copies
+    ~370 machine words of arguments).
 
     Args:
         ap: :class:`AutopilotParams`.
-        st: :class:`AutopilotState`; row i is read and updated.
-        i: aircraft index into st.
+        st: :class:`AutopilotState`; rows i are read and updated.
+        i0, i1: the aircraft.
         x: (13,) state ``[p_n, v_b, q_nb, w_nb_b]``.
         wind_n: (3,) total wind (mean + gust) in NED [m/s].
         q_nd: (4,) desired attitude (rotates d into n), sign-continuous in time.
@@ -333,135 +337,151 @@ def autopilot_step_k(
         delta: (4,) output ``[delta_e, delta_a, delta_r, delta_t]``: surfaces within
             ``+-delta_max``, throttle in [0, 1].
     """
-    af = ap.af
-    w_nb_b = x[10:13]
-    # --- model terms at the current state (fixedwing; §5.3, §5.5) -------------------
-    ct = control_terms_k(af, x, wind_n, st.delta_t_prev[i], ap.Va_min, st.vr_b[i])
+    for i in range(i0, i1):
+        x, wind_n, q_nd = x_rows[i], wind_n_rows[i], q_nd_rows[i]
+        w_nd_d, w_nd_d_dot = w_nd_d_rows[i], w_nd_d_dot_rows[i]
+        Vd, Vd_dot, delta = Vd_rows[i], Vd_dot_rows[i], delta_rows[i]
+        af = ap.af
+        w_nb_b = x[10:13]
+        # --- model terms at the current state (fixedwing; §5.3, §5.5) -----------------
+        ct = control_terms_k(af, x, wind_n, st.delta_t_prev[i], ap.Va_min, st.vr_b[i])
 
-    # --- wind frame (§1.3): q_nw = q_nb (x) q_bw -------------------------------------
-    q_bw, q_nw = st.q_bw[i], st.q_nw[i]
-    q_bw_k(ct.alpha, ct.beta, q_bw)
-    quat_multiply_k(x[6:10], q_bw, q_nw)
+        # --- wind frame (§1.3): q_nw = q_nb (x) q_bw ----------------------------------
+        q_bw, q_nw = st.q_bw[i], st.q_nw[i]
+        q_bw_k(ct.alpha, ct.beta, q_bw)
+        quat_multiply_k(x[6:10], q_bw, q_nw)
 
-    # --- attitude error q_dw = q_nd* (x) q_nw and the hysteretic sign (§5.1) ---------
-    q_dw = st.e_q[i]  # holds q_dw; its scalar part becomes 1 - sigma eta~ at the end
-    quat_conjugate_k(q_nd, q_dw)
-    quat_multiply_k(q_dw, q_nw, q_dw)
-    eta = q_dw[0]
-    sigma = st.sigma[i]
-    if st.fresh[i]:
-        sigma = 1.0 if eta >= 0.0 else -1.0
-        st.fresh[i] = False
-    sigma = update_error_sign_k(eta, sigma, ap.delta_h)
+        # --- attitude error q_dw = q_nd* (x) q_nw and the hysteretic sign (§5.1) ------
+        # q_dw lives in e_q; its scalar part becomes 1 - sigma eta~ at the end
+        q_dw = st.e_q[i]
+        quat_conjugate_k(q_nd, q_dw)
+        quat_multiply_k(q_dw, q_nw, q_dw)
+        eta = q_dw[0]
+        sigma = st.sigma[i]
+        if st.fresh[i]:
+            sigma = 1.0 if eta >= 0.0 else -1.0
+            st.fresh[i] = False
+        sigma = update_error_sign_k(eta, sigma, ap.delta_h)
 
-    # --- rates in the wind frame ------------------------------------------------------
-    w_nd_w, w_nd_w_dot, w_nw_w = st.w_nd_w[i], st.w_nd_w_dot[i], st.w_nw_w[i]
-    quat_rotate_inverse_k(q_dw, w_nd_d, w_nd_w)  # R_d_w w_nd_d
-    quat_rotate_inverse_k(q_dw, w_nd_d_dot, w_nd_w_dot)
-    quat_rotate_inverse_k(q_bw, w_nb_b, w_nw_w)  # R_b_w w_nb_b
-    w_bw_0, w_bw_1, w_bw_2 = 0.0, 0.0, 0.0
-    if ap.exact_wind_rate:
-        w_bw_0, w_bw_1, w_bw_2 = _wind_frame_rate(ap, st, i, x, ct)
-        w_nw_w[0] += w_bw_0
-        w_nw_w[1] += w_bw_1
-        w_nw_w[2] += w_bw_2
+        # --- rates in the wind frame --------------------------------------------------
+        w_nd_w, w_nd_w_dot, w_nw_w = st.w_nd_w[i], st.w_nd_w_dot[i], st.w_nw_w[i]
+        quat_rotate_inverse_k(q_dw, w_nd_d, w_nd_w)  # R_d_w w_nd_d
+        quat_rotate_inverse_k(q_dw, w_nd_d_dot, w_nd_w_dot)
+        quat_rotate_inverse_k(q_bw, w_nb_b, w_nw_w)  # R_b_w w_nb_b
+        w_bw_0, w_bw_1, w_bw_2 = 0.0, 0.0, 0.0
+        if ap.exact_wind_rate:
+            w_bw_0, w_bw_1, w_bw_2 = _wind_frame_rate(ap, st, i, x, ct)
+            w_nw_w[0] += w_bw_0
+            w_nw_w[1] += w_bw_1
+            w_nw_w[2] += w_bw_2
 
-    # --- sliding surface and torque law (§5.2) ----------------------------------------
-    w_err, s = st.w_dw_w[i], st.s[i]  # w~ = w_nw_w - w_nd_w, s = w~ + lam sigma eps~
-    ls = sigma * ap.lam
-    a_0, a_1, a_2, a_3 = q_dw[0] * ls, q_dw[1] * ls, q_dw[2] * ls, q_dw[3] * ls
-    for j in range(3):
-        w_err[j] = w_nw_w[j] - w_nd_w[j]
-    s[0], s[1], s[2] = w_err[0] + a_1, w_err[1] + a_2, w_err[2] + a_3
-    # w_dot_cmd_w = w_nd_w_dot - w~ x w_nd_w - lam sigma eps~_dot - K s, with
-    # lam sigma eps~_dot = 0.5 (a_0 w~ + a_eps x w~) and a = lam sigma q_dw
-    w_dot = st.w_dot_cmd_b[i]  # w_dot_cmd_w first, rotated into b below
-    K_x, K_y, K_z = ap.K
-    w_dot[0] = (
-        w_nd_w_dot[0]
-        - (w_err[1] * w_nd_w[2] - w_err[2] * w_nd_w[1])
-        - 0.5 * (a_0 * w_err[0] + (a_2 * w_err[2] - a_3 * w_err[1]))
-        - K_x * s[0]
-    )
-    w_dot[1] = (
-        w_nd_w_dot[1]
-        - (w_err[2] * w_nd_w[0] - w_err[0] * w_nd_w[2])
-        - 0.5 * (a_0 * w_err[1] + (a_3 * w_err[0] - a_1 * w_err[2]))
-        - K_y * s[1]
-    )
-    w_dot[2] = (
-        w_nd_w_dot[2]
-        - (w_err[0] * w_nd_w[1] - w_err[1] * w_nd_w[0])
-        - 0.5 * (a_0 * w_err[2] + (a_1 * w_err[1] - a_2 * w_err[0]))
-        - K_z * s[2]
-    )
-    if ap.k_s > 0.0:  # boundary-layer robust term -k_s sat(s / phi)
+        # --- sliding surface and torque law (§5.2) ------------------------------------
+        w_err, s = (
+            st.w_dw_w[i],
+            st.s[i],
+        )  # w~ = w_nw_w - w_nd_w, s = w~ + lam sigma eps~
+        ls = sigma * ap.lam
+        a_0, a_1, a_2, a_3 = q_dw[0] * ls, q_dw[1] * ls, q_dw[2] * ls, q_dw[3] * ls
         for j in range(3):
-            w_dot[j] -= ap.k_s * min(max(s[j] / ap.phi, -1.0), 1.0)
-    if ap.exact_wind_rate:
-        # w_nw = R_b_w w_nb + w_bw => R_b_w w_nb_dot = w_nw_dot + w_bw x R_b_w w_nb
-        # (w_bw_dot neglected)
-        r_0, r_1, r_2 = w_nw_w[0] - w_bw_0, w_nw_w[1] - w_bw_1, w_nw_w[2] - w_bw_2
-        w_dot[0] += w_bw_1 * r_2 - w_bw_2 * r_1
-        w_dot[1] += w_bw_2 * r_0 - w_bw_0 * r_2
-        w_dot[2] += w_bw_0 * r_1 - w_bw_1 * r_0
-    quat_rotate_k(q_bw, w_dot, w_dot)  # w_dot_cmd_b = R_w_b w_dot_cmd_w
+            w_err[j] = w_nw_w[j] - w_nd_w[j]
+        s[0], s[1], s[2] = w_err[0] + a_1, w_err[1] + a_2, w_err[2] + a_3
+        # w_dot_cmd_w = w_nd_w_dot - w~ x w_nd_w - lam sigma eps~_dot - K s, with
+        # lam sigma eps~_dot = 0.5 (a_0 w~ + a_eps x w~) and a = lam sigma q_dw
+        w_dot = st.w_dot_cmd_b[i]  # w_dot_cmd_w first, rotated into b below
+        K_x, K_y, K_z = ap.K
+        w_dot[0] = (
+            w_nd_w_dot[0]
+            - (w_err[1] * w_nd_w[2] - w_err[2] * w_nd_w[1])
+            - 0.5 * (a_0 * w_err[0] + (a_2 * w_err[2] - a_3 * w_err[1]))
+            - K_x * s[0]
+        )
+        w_dot[1] = (
+            w_nd_w_dot[1]
+            - (w_err[2] * w_nd_w[0] - w_err[0] * w_nd_w[2])
+            - 0.5 * (a_0 * w_err[1] + (a_3 * w_err[0] - a_1 * w_err[2]))
+            - K_y * s[1]
+        )
+        w_dot[2] = (
+            w_nd_w_dot[2]
+            - (w_err[0] * w_nd_w[1] - w_err[1] * w_nd_w[0])
+            - 0.5 * (a_0 * w_err[2] + (a_1 * w_err[1] - a_2 * w_err[0]))
+            - K_z * s[2]
+        )
+        if ap.k_s > 0.0:  # boundary-layer robust term -k_s sat(s / phi)
+            for j in range(3):
+                w_dot[j] -= ap.k_s * min(max(s[j] / ap.phi, -1.0), 1.0)
+        if ap.exact_wind_rate:
+            # w_nw = R_b_w w_nb + w_bw => R_b_w w_nb_dot = w_nw_dot + w_bw x R_b_w w_nb
+            # (w_bw_dot neglected)
+            r_0, r_1, r_2 = w_nw_w[0] - w_bw_0, w_nw_w[1] - w_bw_1, w_nw_w[2] - w_bw_2
+            w_dot[0] += w_bw_1 * r_2 - w_bw_2 * r_1
+            w_dot[1] += w_bw_2 * r_0 - w_bw_0 * r_2
+            w_dot[2] += w_bw_0 * r_1 - w_bw_1 * r_0
+        quat_rotate_k(q_bw, w_dot, w_dot)  # w_dot_cmd_b = R_w_b w_dot_cmd_w
 
-    # tau_cmd = J w_dot_cmd_b + w x J w (inverts J w_dot = -w x J w + tau)
-    tau = st.tau_cmd[i]
-    p, q, r = w_nb_b[0], w_nb_b[1], w_nb_b[2]
-    tau[0], tau[1], tau[2] = af.Jx * p - af.Jxz * r, af.Jy * q, af.Jz * r - af.Jxz * p
-    cross_k(w_nb_b, tau, tau)
-    tau[0] += af.Jx * w_dot[0] - af.Jxz * w_dot[2]
-    tau[1] += af.Jy * w_dot[1]
-    tau[2] += af.Jz * w_dot[2] - af.Jxz * w_dot[0]
+        # tau_cmd = J w_dot_cmd_b + w x J w (inverts J w_dot = -w x J w + tau)
+        tau = st.tau_cmd[i]
+        p, q, r = w_nb_b[0], w_nb_b[1], w_nb_b[2]
+        tau[0], tau[1], tau[2] = (
+            af.Jx * p - af.Jxz * r,
+            af.Jy * q,
+            af.Jz * r - af.Jxz * p,
+        )
+        cross_k(w_nb_b, tau, tau)
+        tau[0] += af.Jx * w_dot[0] - af.Jxz * w_dot[2]
+        tau[1] += af.Jy * w_dot[1]
+        tau[2] += af.Jz * w_dot[2] - af.Jxz * w_dot[0]
 
-    # --- moment allocation (§5.3): B [de, da, dr] = tau_cmd - tau0 -------------------
-    d_l, d_m, d_n = tau[0] - ct.tau0_l, tau[1] - ct.tau0_m, tau[2] - ct.tau0_n
-    de_raw = ap.alloc_e_m * d_m / ct.qS
-    da_raw = (ap.alloc_a_l * d_l + ap.alloc_a_n * d_n) / ct.qS
-    dr_raw = (ap.alloc_r_l * d_l + ap.alloc_r_n * d_n) / ct.qS
-    d_max = af.delta_max
-    de = min(max(de_raw, -d_max), d_max)
-    if ap.scale_lateral:  # keep the delta_a : delta_r ratio
-        scale = d_max / max(max(abs(da_raw), abs(dr_raw)), d_max)
-        da, dr = da_raw * scale, dr_raw * scale
-    else:
-        da, dr = min(max(da_raw, -d_max), d_max), min(max(dr_raw, -d_max), d_max)
+        # --- moment allocation (§5.3): B [de, da, dr] = tau_cmd - tau0 ----------------
+        d_l, d_m, d_n = tau[0] - ct.tau0_l, tau[1] - ct.tau0_m, tau[2] - ct.tau0_n
+        de_raw = ap.alloc_e_m * d_m / ct.qS
+        da_raw = (ap.alloc_a_l * d_l + ap.alloc_a_n * d_n) / ct.qS
+        dr_raw = (ap.alloc_r_l * d_l + ap.alloc_r_n * d_n) / ct.qS
+        d_max = af.delta_max
+        de = min(max(de_raw, -d_max), d_max)
+        if ap.scale_lateral:  # keep the delta_a : delta_r ratio
+            scale = d_max / max(max(abs(da_raw), abs(dr_raw)), d_max)
+            da, dr = da_raw * scale, dr_raw * scale
+        else:
+            da, dr = min(max(da_raw, -d_max), d_max), min(max(dr_raw, -d_max), d_max)
 
-    # --- airspeed and throttle (§5.5) -------------------------------------------------
-    Va_err = ct.Va - Vd
-    I_V = st.I_V[i]
-    # anti-windup: freeze I_V while delta_t sits at a limit and V~ pushes further in
-    if not st.sat[i] * Va_err < 0.0:
-        I_V = Va_err * dt + I_V
-    # F_x^w without thrust at the new surfaces, and the thrust asked for
-    F0 = ct.F0 + ct.dF_e * de + ct.dF_a * da + ct.dF_r * dr
-    T_req = (Va_err * -ap.m_k_V - ap.m_k_I * I_V + af.mass * Vd_dot - F0) / max(
-        ct.cacb, ap.cos_min
-    )
-    dt_cmd = thrust_inverse_k(af, ct.Va, ct.Va2, T_req, ct.T0)
-    sat = 1.0 if dt_cmd >= 1.0 else (-1.0 if dt_cmd <= 0.0 else 0.0)
+        # --- airspeed and throttle (§5.5) ---------------------------------------------
+        Va_err = ct.Va - Vd
+        I_V = st.I_V[i]
+        # anti-windup: freeze I_V while delta_t sits at a limit and V~ pushes further in
+        if not st.sat[i] * Va_err < 0.0:
+            I_V = Va_err * dt + I_V
+        # F_x^w without thrust at the new surfaces, and the thrust asked for
+        F0 = ct.F0 + ct.dF_e * de + ct.dF_a * da + ct.dF_r * dr
+        T_req = (Va_err * -ap.m_k_V - ap.m_k_I * I_V + af.mass * Vd_dot - F0) / max(
+            ct.cacb, ap.cos_min
+        )
+        dt_cmd = thrust_inverse_k(af, ct.Va, ct.Va2, T_req, ct.T0)
+        sat = 1.0 if dt_cmd >= 1.0 else (-1.0 if dt_cmd <= 0.0 else 0.0)
 
-    # --- command, state and diagnostics -----------------------------------------------
-    delta[0], delta[1], delta[2], delta[3] = de, da, dr, dt_cmd
-    st.sigma[i] = sigma
-    st.I_V[i] = I_V
-    st.delta_t_prev[i] = dt_cmd
-    st.sat[i] = sat
-    st.eta[i] = eta
-    q_dw[0] = 1.0 - sigma * eta  # e_q
-    st.Va[i] = ct.Va
-    st.Va_err[i] = Va_err
-    st.T_req[i] = T_req
-    for j in range(4):
-        st.delta_prev[i, j] = delta[j]
-    st.delta_cmd[i, 0], st.delta_cmd[i, 1], st.delta_cmd[i, 2] = de_raw, da_raw, dr_raw
-    st.saturated[i, 0] = de_raw != de
-    st.saturated[i, 1] = da_raw != da
-    st.saturated[i, 2] = dr_raw != dr
-    st.delta_cmd[i, 3] = dt_cmd
-    st.saturated[i, 3] = sat != 0.0
+        # --- command, state and diagnostics -------------------------------------------
+        delta[0], delta[1], delta[2], delta[3] = de, da, dr, dt_cmd
+        st.sigma[i] = sigma
+        st.I_V[i] = I_V
+        st.delta_t_prev[i] = dt_cmd
+        st.sat[i] = sat
+        st.eta[i] = eta
+        q_dw[0] = 1.0 - sigma * eta  # e_q
+        st.Va[i] = ct.Va
+        st.Va_err[i] = Va_err
+        st.T_req[i] = T_req
+        for j in range(4):
+            st.delta_prev[i, j] = delta[j]
+        st.delta_cmd[i, 0], st.delta_cmd[i, 1], st.delta_cmd[i, 2] = (
+            de_raw,
+            da_raw,
+            dr_raw,
+        )
+        st.saturated[i, 0] = de_raw != de
+        st.saturated[i, 1] = da_raw != da
+        st.saturated[i, 2] = dr_raw != dr
+        st.delta_cmd[i, 3] = dt_cmd
+        st.saturated[i, 3] = sat != 0.0
 
 
 @kernel_inline
@@ -489,11 +509,10 @@ def _wind_frame_rate(ap, st, i, x, ct):
 
 @kernel
 def _autopilot_loop(ap, st, x, wind_n, q_nd, w_nd_d, w_nd_d_dot, Vd, Vd_dot, dt, delta):
-    for i in range(x.shape[0]):
-        autopilot_step_k(
-            ap, st, i, x[i], wind_n[i], q_nd[i], w_nd_d[i], w_nd_d_dot[i], Vd[i],
-            Vd_dot[i], dt, delta[i],
-        )  # fmt: skip
+    autopilot_step_k(
+        ap, st, 0, x.shape[0], x, wind_n, q_nd, w_nd_d, w_nd_d_dot, Vd, Vd_dot, dt,
+        delta,
+    )  # fmt: skip
 
 
 # --- the batched autopilot ------------------------------------------------------------

@@ -84,6 +84,7 @@ __all__ = [
     "rigid_body_k",
     "derivatives_k",
     "rk4_step_k",
+    "rk4_steps_k",
     "q_bw_k",
     "thrust_inverse_k",
     "control_terms_k",
@@ -420,7 +421,7 @@ def derivatives_k(af, x, delta, wind_n, gust_b, x_dot):
     rigid_body_k(af, x, f_b, tau_b, x_dot)
 
 
-@kernel
+@kernel_inline
 def rk4_step_k(af, x, delta, wind_n, gust_b, dt, work, x_out):
     """One classical RK4 step of dt [s], controls and wind held; |q_nb| = 1 after.
 
@@ -625,6 +626,17 @@ def _derivatives_loop(af, x, delta, wind_n, gust_b, x_dot):
 def _step_loop(af, x, delta, wind_n, gust_b, dt, x_out, work):
     for i in range(x.shape[0]):
         rk4_step_k(af, x[i], delta[i], wind_n[i], gust_b[i], dt, work, x_out[i])
+
+
+@kernel
+def rk4_steps_k(af, i0, i1, live, x, delta, wind_n, gust_b, dt, work, x_out):
+    """:func:`rk4_step_k` (inlined) for the aircraft i0 <= i < i1 with ``live[i]``
+    (the driver's entry, one call per env and substep); n-first arrays: live (n,)
+    bool, x and x_out (n, 13) (may be the same array), delta (n, 4), wind_n and gust_b
+    (n, 3), work (n, 4, 13) scratch."""
+    for i in range(i0, i1):
+        if live[i]:
+            rk4_step_k(af, x[i], delta[i], wind_n[i], gust_b[i], dt, work[i], x_out[i])
 
 
 @kernel

@@ -60,7 +60,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uav_subsume_env._jit import kernel
+from uav_subsume_env._jit import kernel, kernel_inline
 from uav_subsume_env.dynamics import fixedwing as fw
 from uav_subsume_env.dynamics.airframe import AEROSONDE_50, Airframe
 from uav_subsume_env.dynamics.autopilot import (
@@ -68,7 +68,7 @@ from uav_subsume_env.dynamics.autopilot import (
     AutopilotGains,
     autopilot_step_k,
 )
-from uav_subsume_env.dynamics.fixedwing import air_data_k, rk4_step_k
+from uav_subsume_env.dynamics.fixedwing import air_data_k, rk4_steps_k
 from uav_subsume_env.dynamics.wind import (
     DRYDEN_SIMULINK,
     DrydenConfig,
@@ -326,6 +326,8 @@ class CoreState(NamedTuple):
     q_cmd_k: FloatArray  # (n, 4) scratch: propagated attitude command
     rv: FloatArray  # (n, 3) scratch
     zero3: FloatArray  # (n, 3) zeros (no body-axis gust)
+    zero1: FloatArray  # (n,) zeros (no airspeed-command rate)
+    Vd_base: FloatArray  # (n,) the baseline's airspeed command (the shadow) [m/s]
     zero_res: FloatArray  # (n, R, 3) zeros (the shadow baseline's residuals)
     vr_b: FloatArray  # (n, 3) scratch
     rk4_work: FloatArray  # (n, 4, 13) scratch
@@ -352,7 +354,7 @@ class CoreState(NamedTuple):
     acc_margin: FloatArray  # (n,) over the call [s]
 
 
-def _core_state(E: int, U: int, Kd: int, R: int) -> CoreState:
+def _core_state(E: int, U: int, Kd: int, R: int, Vd: float) -> CoreState:
     n = E * U
     z, b = np.zeros, np.bool_
     x = z((n, 13))
@@ -363,10 +365,12 @@ def _core_state(E: int, U: int, Kd: int, R: int) -> CoreState:
         other=np.full(n, -1, np.int64), t_hit=np.full(n, np.nan),
         crashed_now=z(n, b), arrived_now=z(n, b), Va_s=z(n), wind_n=z((n, 3)),
         delta=z((n, 4)), delta_cmd=z((n, 4)), q_cmd_k=z((n, 4)), rv=z((n, 3)),
-        zero3=z((n, 3)), zero_res=z((n, R, 3)), vr_b=z((n, 3)),
+        zero3=z((n, 3)), zero1=z(n), Vd_base=np.full(n, Vd), zero_res=z((n, R, 3)),
+        vr_b=z((n, 3)),
         rk4_work=z((n, 4, 13)), agl=z(n), normal=z((n, 3)),
         det_index=z((n, Kd), np.int64), det_p=z((n, Kd, 3)), det_pd=z((n, Kd, 3)),
-        det_d=z((n, Kd)), du_p=z((n, U, 3)), du_pd=z((n, U, 3)), du_d=z((n, U)),
+        det_d=z((n, Kd)), du_p=z((n, U, 3)),
+        du_pd=z((n, U, 3)), du_d=z((n, U)),
         du_c=z((n, U)), du_in=z((n, U), b), du_ok=z((n, U), b),
         du_used=z((n, U), b), y_w=z((n, 3)), col_kind=z(n, np.int8),
         col_other=z(n, np.int64), col_t=z(n), col_p=z((n, 3)),
@@ -389,8 +393,17 @@ def _sensors(n: int, Kp: int) -> Sensors:
 
 
 @kernel
+def _sense_envs(e_start, e_stop, cp, m, box, gks, st, sens):
+    """Sensors of the aircraft of envs [e_start, e_stop) at their current state (see
+    the module docstring)."""
+    for e in range(e_start, e_stop):
+        _sense_env(cp, m, box, gks, st, sens, e)
+
+
+@kernel_inline
 def _sense_env(cp, m, box, gks, st, sens, e):
-    """Sensors of env e's aircraft at their current state (see the module docstring)."""
+    """Sensors of env e's aircraft (inlined into :func:`_sense_envs`: one compiled
+    copy, not one per caller)."""
     U, Kd = cp.n_uavs, cp.detect_k
     e0 = e * U
     Kp = sens.p_o_n.shape[1]
@@ -420,8 +433,11 @@ def _sense_env(cp, m, box, gks, st, sens, e):
             sens.is_uav[i, s] = False
             sens.valid[i, s] = False
             sens.in_box[i, s] = False
-        alive = st.alive[i]
-        if cp.has_buildings:
+    if cp.has_buildings:  # buildings in each box, then the sensors' slots
+        for u in range(U):
+            i = e0 + u
+            alive = st.alive[i]
+            p_n, v_n = sens.p_n[i], sens.v_n[i]
             detect_k(
                 m, box, p_n, sens.x_w_n[i], v_n, st.det_index[i], st.det_p[i],
                 st.det_pd[i], st.det_d[i],
@@ -494,158 +510,147 @@ def _out_of_envelope(cp, x):
 
 
 @kernel
-def _env_run(
-    e, K, k0, clear_acc, mode, shadow, propagate, margins, cp, af, ap, aks, gp, codes,
-    slots, gks, gout, gvp, govks, ref, dp, wst, noise, pos, m, box, st, sens,
-    residuals, Vd, q_cmd, w_cmd, w_dot_cmd, surfaces,
-):  # fmt: skip
-    """K substeps of env e (see the module docstring for one substep); k0: index of
-    the first one in the command (attitude propagation); clear_acc: start the
-    StepSummary accumulators anew."""
-    U, dt = cp.n_uavs, cp.dt
-    e0 = e * U
-    if clear_acc:
-        for u in range(U):
-            i = e0 + u
-            st.acc_crashed[i] = False
-            st.acc_arrived[i] = False
-            st.acc_margin[i] = 0.0
-    for kk in range(K):
-        k = k0 + kk
-        # guidance -> governor -> autopilot -> RK4, per UAV
-        for u in range(U):
-            i = e0 + u
-            x, d = st.x[i], st.delta_cmd[i]
-            if mode == _MODE_GUIDANCE or shadow:
-                # the shadow describes the baseline: no residuals, its own speed
-                base = mode == _MODE_GUIDANCE
-                guidance_step_k(
-                    gp, codes, slots, sens, i, dt, gks,
-                    residuals[i] if base else st.zero_res[i], Vd[i] if base else gp.Vd,
-                    gout,
-                )  # fmt: skip
-                governor_step_k(
-                    gvp, govks, i, dt, sens.Va[i], sens.x_w_n[i], gout.q_nd[i],
-                    gout.w_nd_d[i], gout.w_nd_d_dot[i], ref,
-                )  # fmt: skip
-            else:
-                guidance_waypoint_k(gks, i, sens.p_n[i], gout)
-            new_arr = gks.arrived[i] and st.alive[i]
-            if mode == _MODE_GUIDANCE:
-                autopilot_step_k(
-                    ap, aks, i, x, st.wind_n[i], ref.q_nr[i], ref.w_nr_r[i],
-                    ref.w_nr_r_dot[i], gout.Vd[i], 0.0, dt, d,
-                )  # fmt: skip
-            elif mode == _MODE_SURFACES:
-                for j in range(3):
-                    d[j] = min(max(surfaces[i, j], -cp.delta_max), cp.delta_max)
-                d[3] = min(max(surfaces[i, 3], 0.0), 1.0)
-            else:
-                q = st.q_cmd_k[i]
-                if propagate:  # q_k = q_cmd (x) exp(w_cmd k dt), normalised
-                    for j in range(3):
-                        st.rv[i, j] = w_cmd[i, j] * (k * dt)
-                    quat_from_rotvec_k(st.rv[i], q)
-                    quat_multiply_k(q_cmd[i], q, q)
-                    quat_normalize_k(q, q)
-                else:
-                    for j in range(4):
-                        q[j] = q_cmd[i, j]
-                autopilot_step_k(
-                    ap, aks, i, x, st.wind_n[i], q, w_cmd[i], w_dot_cmd[i], Vd[i], 0.0,
-                    dt, d,
-                )  # fmt: skip
-            live = st.alive[i] and not new_arr  # dead and newly arrived: frozen
-            st.new_arr[i] = new_arr
-            st.live[i] = live
-            st.out_env[i] = False
-            for j in range(13):
-                st.x_prev[i, j] = x[j]
-            if live:
-                rk4_step_k(af, st.x_prev[i], d, st.wind_n[i], st.zero3[i], dt,
-                           st.rk4_work[i], x)  # fmt: skip
-                if _out_of_envelope(cp, x):
-                    st.out_env[i] = True
-                    for j in range(13):
-                        x[j] = st.x_prev[i, j]
-        # events of the env: swept collisions, arrivals, the envelope
-        sl = slice(e0, e0 + U)
-        collisions_k(
-            m, st.x_prev[sl, 0:3], st.x[sl, 0:3], st.live[sl], cp.dmin,
-            cp.uav_collisions, st.col_kind[sl], st.col_other[sl], st.col_t[sl],
-            st.col_p[sl],
-        )  # fmt: skip
-        t_env = st.steps[e] * dt
-        for u in range(U):
-            i = e0 + u
-            live = st.live[i]
-            crashed = live and st.col_kind[i] != COLLISION_NONE
-            if crashed:
-                st.kind[i] = st.col_kind[i]
-                st.other[i] = st.col_other[i]
-                st.t_hit[i] = t_env + st.col_t[i] * dt
-                for j in range(3):
-                    st.x[i, j] = st.col_p[i, j]
-            elif live and st.out_env[i]:
-                crashed = True
-                st.kind[i] = CRASH_ENVELOPE
-                st.other[i] = -1
-                st.t_hit[i] = t_env + dt
-            st.alive[i] = live and not crashed
-            st.arrived[i] = st.arrived[i] or st.new_arr[i]
-            st.crashed_now[i] = crashed
-            st.arrived_now[i] = st.new_arr[i]
-            keep = st.alive[i] or crashed
-            for j in range(4):
-                st.delta[i, j] = st.delta_cmd[i, j] if keep else 0.0
-        st.steps[e] += 1
-        # wind for the next substep, with a low-passed airspeed
-        for u in range(U):
-            i = e0 + u
-            st.Va_s[i] = st.Va_s[i] + cp.va_alpha * (sens.Va[i] - st.Va_s[i])
-            h = max(height_above_ground_k(m, st.x[i, 0:3]), 0.0)
-            if dp.turbulence:
-                dryden_update_k(dp, wst, i, dt, h, st.Va_s[i])
-                dryden_advance_k(wst, i, noise[i, pos[i]])
-                pos[i] += 1
-            dryden_wind_out_k(dp, wst, i, st.wind_n[i])
-        _sense_env(cp, m, box, gks, st, sens, e)
-        for u in range(U):
-            i = e0 + u
-            st.acc_crashed[i] = st.acc_crashed[i] or st.crashed_now[i]
-            st.acc_arrived[i] = st.acc_arrived[i] or st.arrived_now[i]
-            if margins[0] > 0.0 and (st.alive[i] or st.crashed_now[i]):
-                wall = wall_clearance_k(m, st.x[i, 0:3])
-                if not math.isfinite(wall):
-                    wall = math.inf
-                d_uav = min_uav_distance_k(st.x[sl, 0:3], st.alive[sl], u)
-                viol = (
-                    max(0.0, 1.0 - wall / margins[0])
-                    + max(0.0, 1.0 - st.agl[i] / margins[1])
-                    + max(0.0, 1.0 - d_uav / margins[2])
-                )
-                st.acc_margin[i] += viol * dt
-
-
-@kernel
 def _run_envs(
     e_start, e_stop, K, k0, clear_acc, mode, shadow, propagate, margins, cp, af, ap,
     aks, gp, codes, slots, gks, gout, gvp, govks, ref, dp, wst, noise, pos, m, box, st,
     sens, residuals, Vd, q_cmd, w_cmd, w_dot_cmd, surfaces,
 ):  # fmt: skip
-    """K substeps of envs [e_start, e_stop), one after the other."""
-    for e in range(e_start, e_stop):
-        _env_run(
-            e, K, k0, clear_acc, mode, shadow, propagate, margins, cp, af, ap, aks, gp,
-            codes, slots, gks, gout, gvp, govks, ref, dp, wst, noise, pos, m, box, st,
-            sens, residuals, Vd, q_cmd, w_cmd, w_dot_cmd, surfaces,
-        )  # fmt: skip
+    """K substeps of envs [e_start, e_stop), one env after the other (see the module
+    docstring for one substep); k0: index of the first substep in the command
+    (attitude propagation); clear_acc: start the StepSummary accumulators anew.
 
-
-@kernel
-def _sense_envs(e_start, e_stop, cp, m, box, gks, st, sens):
+    The driver's one entry, with the env loop in it: each compiled entry links,
+    optimises and emits again the machine code of every kernel it calls, so a
+    separate per-env kernel under it was one more copy of the whole driver to compile.
+    """
     for e in range(e_start, e_stop):
-        _sense_env(cp, m, box, gks, st, sens, e)
+        U, dt = cp.n_uavs, cp.dt
+        e0 = e * U
+        if clear_acc:
+            for u in range(U):
+                i = e0 + u
+                st.acc_crashed[i] = False
+                st.acc_arrived[i] = False
+                st.acc_margin[i] = 0.0
+        for kk in range(K):
+            k = k0 + kk
+            # guidance -> governor -> autopilot -> RK4: one call each for the env's UAVs
+            i0, i1 = e0, e0 + U
+            if mode == _MODE_GUIDANCE or shadow:
+                # the shadow describes the baseline: no residuals, its own speed
+                base = mode == _MODE_GUIDANCE
+                guidance_step_k(
+                    gp, codes, slots, sens, i0, i1, dt, gks,
+                    residuals if base else st.zero_res,
+                    Vd if base else st.Vd_base, gout,
+                )  # fmt: skip
+                governor_step_k(
+                    gvp, govks, i0, i1, dt, sens.Va, sens.x_w_n, gout.q_nd, gout.w_nd_d,
+                    gout.w_nd_d_dot, ref,
+                )  # fmt: skip
+            else:
+                guidance_waypoint_k(gks, i0, i1, sens.p_n, gout)
+            if mode == _MODE_GUIDANCE:
+                autopilot_step_k(
+                    ap, aks, i0, i1, st.x, st.wind_n, ref.q_nr, ref.w_nr_r,
+                    ref.w_nr_r_dot, gout.Vd, st.zero1, dt, st.delta_cmd,
+                )  # fmt: skip
+            elif mode == _MODE_SURFACES:
+                for i in range(i0, i1):
+                    d = st.delta_cmd[i]
+                    for j in range(3):
+                        d[j] = min(max(surfaces[i, j], -cp.delta_max), cp.delta_max)
+                    d[3] = min(max(surfaces[i, 3], 0.0), 1.0)
+            else:
+                for i in range(i0, i1):
+                    q = st.q_cmd_k[i]
+                    if propagate:  # q_k = q_cmd (x) exp(w_cmd k dt), normalised
+                        for j in range(3):
+                            st.rv[i, j] = w_cmd[i, j] * (k * dt)
+                        quat_from_rotvec_k(st.rv[i], q)
+                        quat_multiply_k(q_cmd[i], q, q)
+                        quat_normalize_k(q, q)
+                    else:
+                        for j in range(4):
+                            q[j] = q_cmd[i, j]
+                autopilot_step_k(
+                    ap, aks, i0, i1, st.x, st.wind_n, st.q_cmd_k, w_cmd, w_dot_cmd, Vd,
+                    st.zero1, dt, st.delta_cmd,
+                )  # fmt: skip
+            for i in range(i0, i1):
+                new_arr = gks.arrived[i] and st.alive[i]
+                st.new_arr[i] = new_arr
+                # dead and newly arrived: frozen
+                st.live[i] = st.alive[i] and not new_arr
+                st.out_env[i] = False
+                for j in range(13):
+                    st.x_prev[i, j] = st.x[i, j]
+            rk4_steps_k(
+                af, i0, i1, st.live, st.x_prev, st.delta_cmd, st.wind_n, st.zero3, dt,
+                st.rk4_work, st.x,
+            )  # fmt: skip
+            for i in range(i0, i1):
+                if st.live[i] and _out_of_envelope(cp, st.x[i]):
+                    st.out_env[i] = True
+                    for j in range(13):
+                        st.x[i, j] = st.x_prev[i, j]
+            # events of the env: swept collisions, arrivals, the envelope
+            sl = slice(e0, e0 + U)
+            collisions_k(
+                m, st.x_prev[sl, 0:3], st.x[sl, 0:3], st.live[sl], cp.dmin,
+                cp.uav_collisions, st.col_kind[sl], st.col_other[sl], st.col_t[sl],
+                st.col_p[sl],
+            )  # fmt: skip
+            t_env = st.steps[e] * dt
+            for u in range(U):
+                i = e0 + u
+                live = st.live[i]
+                crashed = live and st.col_kind[i] != COLLISION_NONE
+                if crashed:
+                    st.kind[i] = st.col_kind[i]
+                    st.other[i] = st.col_other[i]
+                    st.t_hit[i] = t_env + st.col_t[i] * dt
+                    for j in range(3):
+                        st.x[i, j] = st.col_p[i, j]
+                elif live and st.out_env[i]:
+                    crashed = True
+                    st.kind[i] = CRASH_ENVELOPE
+                    st.other[i] = -1
+                    st.t_hit[i] = t_env + dt
+                st.alive[i] = live and not crashed
+                st.arrived[i] = st.arrived[i] or st.new_arr[i]
+                st.crashed_now[i] = crashed
+                st.arrived_now[i] = st.new_arr[i]
+                keep = st.alive[i] or crashed
+                for j in range(4):
+                    st.delta[i, j] = st.delta_cmd[i, j] if keep else 0.0
+            st.steps[e] += 1
+            # wind for the next substep, with a low-passed airspeed
+            for u in range(U):
+                i = e0 + u
+                st.Va_s[i] = st.Va_s[i] + cp.va_alpha * (sens.Va[i] - st.Va_s[i])
+                h = max(height_above_ground_k(m, st.x[i, 0:3]), 0.0)
+                if dp.turbulence:
+                    dryden_update_k(dp, wst, i, dt, h, st.Va_s[i])
+                    dryden_advance_k(wst, i, noise[i, pos[i]])
+                    pos[i] += 1
+                dryden_wind_out_k(dp, wst, i, st.wind_n[i])
+            _sense_envs(e, e + 1, cp, m, box, gks, st, sens)
+            for u in range(U):
+                i = e0 + u
+                st.acc_crashed[i] = st.acc_crashed[i] or st.crashed_now[i]
+                st.acc_arrived[i] = st.acc_arrived[i] or st.arrived_now[i]
+                if margins[0] > 0.0 and (st.alive[i] or st.crashed_now[i]):
+                    wall = wall_clearance_k(m, st.x[i, 0:3])
+                    if not math.isfinite(wall):
+                        wall = math.inf
+                    d_uav = min_uav_distance_k(st.x[sl, 0:3], st.alive[sl], u)
+                    viol = (
+                        max(0.0, 1.0 - wall / margins[0])
+                        + max(0.0, 1.0 - st.agl[i] / margins[1])
+                        + max(0.0, 1.0 - d_uav / margins[2])
+                    )
+                    st.acc_margin[i] += viol * dt
 
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}  # by thread count
@@ -747,7 +752,8 @@ class Simulator:
         )
         self._af = cfg.airframe.params
         R = self.n_residual_slots
-        self._st = _core_state(E, U, int(cfg.detect_k), R)
+        Vd_base = float(self.guidance.params.Vd)
+        self._st = _core_state(E, U, int(cfg.detect_k), R, Vd_base)
         self._st.Va_s[:] = gc.Vd
         self._st.wind_n[:] = np.asarray(cfg.mean_wind_n)
         self._sens = _sensors(n, self.n_candidates)

@@ -19,10 +19,11 @@ Frames as in :mod:`uav_subsume_env.guidance.tasks`; r is the reference frame. Th
 call after a reset, wings level. With ``config.paper_literal`` q_nd, w_nd_d and the
 filtered w_nd_d_dot pass straight through.
 
-Compiled kernel (one aircraft, allocates nothing): :func:`governor_step_k` on
+Compiled kernel (per aircraft, over rows i0 <= i < i1, allocates nothing):
+:func:`governor_step_k` on
 ``ReferenceGovernor.params`` (:class:`~uav_subsume_env.guidance.tasks.GovernorParams`)
 and ``.kstate`` (:class:`GovernorKernelState`), writing a :class:`Reference` of n-first
-arrays at row i. :class:`ReferenceGovernor` is the batched wrapper.
+arrays at rows i. :class:`ReferenceGovernor` is the batched wrapper.
 """
 
 from __future__ import annotations
@@ -147,139 +148,155 @@ def _sign(x):
 
 
 @kernel
-def governor_step_k(gvp, gs, i, dt, Va, x_w_n, q_nd, w_nd_d, w_nd_d_dot, ref):
-    """One governor step of aircraft i (PHYSICS §5.6).
+def governor_step_k(
+    gvp, gs, i0, i1, dt, Va_rows, x_w_n_rows, q_nd_rows, w_nd_d_rows, w_nd_d_dot_rows,
+    ref,
+):  # fmt: skip
+    """One governor step of each aircraft i0 <= i < i1 (PHYSICS §5.6), one at a time.
 
     Args:
         gvp: :class:`~uav_subsume_env.guidance.tasks.GovernorParams`.
-        gs: :class:`GovernorKernelState` (updated at row i).
-        i: aircraft.
+        gs: :class:`GovernorKernelState` (updated at rows i).
+        i0, i1: the aircraft (rows of every n-first array).
         dt: step [s].
-        Va: airspeed [m/s].
-        x_w_n: (3,) wind-frame x axis.
-        q_nd: (4,) desired attitude; w_nd_d, w_nd_d_dot: (3,) its rate and derivative.
-        ref: :class:`Reference` of n-first arrays, written at row i.
+        Va_rows: (n,) airspeed [m/s] (``Va`` below is row i).
+        x_w_n_rows: (n, 3) wind-frame x axis (``x_w_n``).
+        q_nd_rows: (n, 4) desired attitude (``q_nd``); w_nd_d_rows, w_nd_d_dot_rows:
+            (n, 3) its rate and derivative (``w_nd_d``, ``w_nd_d_dot``).
+        ref: :class:`Reference` of n-first arrays, written at rows i.
+
+    The loop is inside the kernel so that the driver makes one call per env and
+    substep: an out-of-line call copies every array of its NamedTuple arguments (~9
+    machine words each), which per aircraft cost more than the work.
     """
-    x_d = gs.work_v[i, 0]
-    x_d[0], x_d[1], x_d[2] = 1.0, 0.0, 0.0
-    quat_rotate_k(q_nd, x_d, x_d)  # 1. target direction x_d = R_d^n e1
-    xN, xE, xD = x_d[0], x_d[1], x_d[2]
-    if gvp.paper_literal:
-        for k in range(4):
-            ref.q_nr[i, k] = q_nd[k]
-        for k in range(3):
-            ref.w_nr_r[i, k] = w_nd_d[k]
-            ref.w_nr_r_dot[i, k] = w_nd_d_dot[k]
-        ref.chi[i] = math.atan2(xE, xN)
-        ref.gamma[i] = math.asin(_clip(-xD, -1.0, 1.0))
-        ref.mu[i] = 0.0
-        gs.init[i] = False
-        return
-    g_max = gvp.gamma_max
-    Va = max(Va, gvp.Va_min)
-    ini = gs.init[i]
-    if ini:  # 6. initialise from the current x_w
-        nxw = max(
-            math.sqrt(x_w_n[0] * x_w_n[0] + x_w_n[1] * x_w_n[1] + x_w_n[2] * x_w_n[2]),
-            1e-12,
+    for i in range(i0, i1):
+        Va, x_w_n, q_nd = Va_rows[i], x_w_n_rows[i], q_nd_rows[i]
+        w_nd_d, w_nd_d_dot = w_nd_d_rows[i], w_nd_d_dot_rows[i]
+        x_d = gs.work_v[i, 0]
+        x_d[0], x_d[1], x_d[2] = 1.0, 0.0, 0.0
+        quat_rotate_k(q_nd, x_d, x_d)  # 1. target direction x_d = R_d^n e1
+        xN, xE, xD = x_d[0], x_d[1], x_d[2]
+        if gvp.paper_literal:
+            for k in range(4):
+                ref.q_nr[i, k] = q_nd[k]
+            for k in range(3):
+                ref.w_nr_r[i, k] = w_nd_d[k]
+                ref.w_nr_r_dot[i, k] = w_nd_d_dot[k]
+            ref.chi[i] = math.atan2(xE, xN)
+            ref.gamma[i] = math.asin(_clip(-xD, -1.0, 1.0))
+            ref.mu[i] = 0.0
+            gs.init[i] = False
+            continue
+        g_max = gvp.gamma_max
+        Va = max(Va, gvp.Va_min)
+        ini = gs.init[i]
+        if ini:  # 6. initialise from the current x_w
+            nxw = max(
+                math.sqrt(
+                    x_w_n[0] * x_w_n[0] + x_w_n[1] * x_w_n[1] + x_w_n[2] * x_w_n[2]
+                ),
+                1e-12,
+            )
+            chi_r = math.atan2(x_w_n[1] / nxw, x_w_n[0] / nxw)
+            gam_r = _clip(math.asin(_clip(-(x_w_n[2] / nxw), -1.0, 1.0)), -g_max, g_max)
+        else:
+            chi_r, gam_r = gs.chi[i], gs.gamma[i]
+        chi_d = math.atan2(xE, xN)
+        gam_d = _clip(math.asin(_clip(-xD, -1.0, 1.0)), -g_max, g_max)
+        # feedforward: x_d_dot = (R_d^n w_nd^d) x x_d
+        w_n = gs.work_v[i, 1]
+        quat_rotate_k(q_nd, w_nd_d, w_n)
+        xd0 = w_n[1] * xD - w_n[2] * xE
+        xd1 = w_n[2] * xN - w_n[0] * xD
+        xd2 = w_n[0] * xE - w_n[1] * xN
+        hor2 = max(xN * xN + xE * xE, 1e-6)
+        chi_dot_ff = (xN * xd1 - xE * xd0) / hor2
+        gam_dot_ff = -xd2 / math.sqrt(hor2)
+
+        # 2. rates, course and flight path separately (no split-S)
+        dchi = _wrap(chi_d - chi_r)
+        turn = gs.turn[i]
+        if abs(dchi) > gvp.reversal_angle and turn != 0.0 and _sign(dchi) != turn:
+            dchi = dchi + 2.0 * math.pi * turn  # keep the turn side
+        if abs(dchi) > 1e-9:
+            turn = _sign(dchi)
+        Om = gvp.turn_rate_limit_accel / Va
+        chi_dot = _clip(chi_dot_ff + gvp.k_chi * dchi, -Om, Om)
+        gam_dot = _clip(gam_dot_ff + gvp.k_gamma * (gam_d - gam_r), -Om, Om)
+        # |gamma_r| <= gamma_max exactly, and gam_dot is the rate actually flown
+        gam_dot = _clip(gam_dot, (-g_max - gam_r) / dt, (g_max - gam_r) / dt)
+        chi_r = _wrap(chi_r + chi_dot * dt)  # 6. integrate
+        gam_r = _clip(gam_r + gam_dot * dt, -g_max, g_max)
+
+        # 3. reference axes
+        cg, sg = math.cos(gam_r), math.sin(gam_r)
+        cc, sc = math.cos(chi_r), math.sin(chi_r)
+        x0, x1, x2 = cg * cc, cg * sc, -sg  # x_r
+        y0, y1, y2 = -sc, cc, 0.0  # y_h
+        z0, z1, z2 = x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0  # z_h
+        # 4. bank from the required specific force
+        cdc = chi_dot * cg
+        g = gvp.g
+        f0 = Va * (cdc * y0 - gam_dot * z0) - g * (0.0 - x0 * x2)
+        f1 = Va * (cdc * y1 - gam_dot * z1) - g * (0.0 - x1 * x2)
+        f2 = Va * (cdc * y2 - gam_dot * z2) - g * (1.0 - x2 * x2)
+        fy = (f0 * y0 + f1 * y1) + f2 * y2
+        fz = (f0 * z0 + f1 * z1) + f2 * z2
+        mu = _clip(math.atan2(fy, -fz), -gvp.mu_max, gvp.mu_max)
+        if math.sqrt(f0 * f0 + f1 * f1 + f2 * f2) < gvp.f_min:
+            mu = gs.mu_cmd[i]
+        coef = filter_coefficients_k(
+            gvp.mu_filter_omega, dt, gvp.filter_zeta, gvp.filter_semi_implicit
         )
-        chi_r = math.atan2(x_w_n[1] / nxw, x_w_n[0] / nxw)
-        gam_r = _clip(math.asin(_clip(-(x_w_n[2] / nxw), -1.0, 1.0)), -g_max, g_max)
-    else:
-        chi_r, gam_r = gs.chi[i], gs.gamma[i]
-    chi_d = math.atan2(xE, xN)
-    gam_d = _clip(math.asin(_clip(-xD, -1.0, 1.0)), -g_max, g_max)
-    # feedforward: x_d_dot = (R_d^n w_nd^d) x x_d
-    w_n = gs.work_v[i, 1]
-    quat_rotate_k(q_nd, w_nd_d, w_n)
-    xd0 = w_n[1] * xD - w_n[2] * xE
-    xd1 = w_n[2] * xN - w_n[0] * xD
-    xd2 = w_n[0] * xE - w_n[1] * xN
-    hor2 = max(xN * xN + xE * xE, 1e-6)
-    chi_dot_ff = (xN * xd1 - xE * xd0) / hor2
-    gam_dot_ff = -xd2 / math.sqrt(hor2)
-
-    # 2. rates, course and flight path separately (no split-S)
-    dchi = _wrap(chi_d - chi_r)
-    turn = gs.turn[i]
-    if abs(dchi) > gvp.reversal_angle and turn != 0.0 and _sign(dchi) != turn:
-        dchi = dchi + 2.0 * math.pi * turn  # keep the turn side
-    if abs(dchi) > 1e-9:
-        turn = _sign(dchi)
-    Om = gvp.turn_rate_limit_accel / Va
-    chi_dot = _clip(chi_dot_ff + gvp.k_chi * dchi, -Om, Om)
-    gam_dot = _clip(gam_dot_ff + gvp.k_gamma * (gam_d - gam_r), -Om, Om)
-    # |gamma_r| <= gamma_max exactly, and gam_dot is the rate actually flown
-    gam_dot = _clip(gam_dot, (-g_max - gam_r) / dt, (g_max - gam_r) / dt)
-    chi_r = _wrap(chi_r + chi_dot * dt)  # 6. integrate
-    gam_r = _clip(gam_r + gam_dot * dt, -g_max, g_max)
-
-    # 3. reference axes
-    cg, sg = math.cos(gam_r), math.sin(gam_r)
-    cc, sc = math.cos(chi_r), math.sin(chi_r)
-    x0, x1, x2 = cg * cc, cg * sc, -sg  # x_r
-    y0, y1, y2 = -sc, cc, 0.0  # y_h
-    z0, z1, z2 = x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0  # z_h
-    # 4. bank from the required specific force
-    cdc = chi_dot * cg
-    g = gvp.g
-    f0 = Va * (cdc * y0 - gam_dot * z0) - g * (0.0 - x0 * x2)
-    f1 = Va * (cdc * y1 - gam_dot * z1) - g * (0.0 - x1 * x2)
-    f2 = Va * (cdc * y2 - gam_dot * z2) - g * (1.0 - x2 * x2)
-    fy = (f0 * y0 + f1 * y1) + f2 * y2
-    fz = (f0 * z0 + f1 * z1) + f2 * z2
-    mu = _clip(math.atan2(fy, -fz), -gvp.mu_max, gvp.mu_max)
-    if math.sqrt(f0 * f0 + f1 * f1 + f2 * f2) < gvp.f_min:
-        mu = gs.mu_cmd[i]
-    coef = filter_coefficients_k(
-        gvp.mu_filter_omega, dt, gvp.filter_zeta, gvp.filter_semi_implicit
-    )
-    mu_f, mu_dot = filter_update(
-        gs.mu_x[i, 0], gs.mu_x_dot[i, 0], mu, gs.mu_init[i], coef
-    )  # §6.8, omega_f = 5
-    gs.mu_x[i, 0], gs.mu_x_dot[i, 0] = mu_f, mu_dot
-    gs.mu_init[i] = False
-    cm, sm = math.cos(mu_f), math.sin(mu_f)
-    zr0, zr1, zr2 = cm * z0 - sm * y0, cm * z1 - sm * y1, cm * z2 - sm * y2  # z_r
-    yr0, yr1, yr2 = zr1 * x2 - zr2 * x1, zr2 * x0 - zr0 * x2, zr0 * x1 - zr1 * x0  # y_r
-    # 5. q_nr by Shepperd's method from R_r^n = [x_r y_r z_r], sign-continuous
-    R = gs.work_R[i]
-    R[0, 0], R[1, 0], R[2, 0] = x0, x1, x2
-    R[0, 1], R[1, 1], R[2, 1] = yr0, yr1, yr2
-    R[0, 2], R[1, 2], R[2, 2] = zr0, zr1, zr2
-    q_nr = ref.q_nr[i]
-    quat_from_matrix_k(R, q_nr)
-    if not ini:
-        quat_make_continuous_k(q_nr, gs.q_prev[i], q_nr)
-    # w_nr^n = chi_dot e3 + gamma_dot y_h + mu_dot x_r;  w_nr^r = R_n^r w_nr^n
-    wn0 = (chi_dot * 0.0 + gam_dot * y0) + mu_dot * x0
-    wn1 = (chi_dot * 0.0 + gam_dot * y1) + mu_dot * x1
-    wn2 = (chi_dot * 1.0 + gam_dot * y2) + mu_dot * x2
-    w_nr_r = ref.w_nr_r[i]
-    w_nr_r[0] = (x0 * wn0 + x1 * wn1) + x2 * wn2
-    w_nr_r[1] = (yr0 * wn0 + yr1 * wn1) + yr2 * wn2
-    w_nr_r[2] = (zr0 * wn0 + zr1 * wn1) + zr2 * wn2
-    coef = filter_coefficients_k(
-        gvp.w_dot_filter_omega, dt, gvp.filter_zeta, gvp.filter_semi_implicit
-    )
-    w_x_dot = gs.w_x_dot[i]
-    filter_step_k(gs.w_x[i], w_x_dot, gs.w_init[i], w_nr_r, coef)
-    gs.w_init[i] = False
-    for k in range(3):
-        ref.w_nr_r_dot[i, k] = _clip(w_x_dot[k], -gvp.w_dot_max, gvp.w_dot_max)
-    gs.chi[i], gs.gamma[i], gs.turn[i], gs.mu_cmd[i] = chi_r, gam_r, turn, mu
-    for k in range(4):
-        gs.q_prev[i, k] = q_nr[k]
-    gs.init[i] = False
-    ref.chi[i], ref.gamma[i], ref.mu[i] = chi_r, gam_r, mu_f
+        mu_f, mu_dot = filter_update(
+            gs.mu_x[i, 0], gs.mu_x_dot[i, 0], mu, gs.mu_init[i], coef
+        )  # §6.8, omega_f = 5
+        gs.mu_x[i, 0], gs.mu_x_dot[i, 0] = mu_f, mu_dot
+        gs.mu_init[i] = False
+        cm, sm = math.cos(mu_f), math.sin(mu_f)
+        zr0, zr1, zr2 = cm * z0 - sm * y0, cm * z1 - sm * y1, cm * z2 - sm * y2  # z_r
+        yr0, yr1, yr2 = (
+            zr1 * x2 - zr2 * x1,
+            zr2 * x0 - zr0 * x2,
+            zr0 * x1 - zr1 * x0,
+        )  # y_r
+        # 5. q_nr by Shepperd's method from R_r^n = [x_r y_r z_r], sign-continuous
+        R = gs.work_R[i]
+        R[0, 0], R[1, 0], R[2, 0] = x0, x1, x2
+        R[0, 1], R[1, 1], R[2, 1] = yr0, yr1, yr2
+        R[0, 2], R[1, 2], R[2, 2] = zr0, zr1, zr2
+        q_nr = ref.q_nr[i]
+        quat_from_matrix_k(R, q_nr)
+        if not ini:
+            quat_make_continuous_k(q_nr, gs.q_prev[i], q_nr)
+        # w_nr^n = chi_dot e3 + gamma_dot y_h + mu_dot x_r;  w_nr^r = R_n^r w_nr^n
+        wn0 = (chi_dot * 0.0 + gam_dot * y0) + mu_dot * x0
+        wn1 = (chi_dot * 0.0 + gam_dot * y1) + mu_dot * x1
+        wn2 = (chi_dot * 1.0 + gam_dot * y2) + mu_dot * x2
+        w_nr_r = ref.w_nr_r[i]
+        w_nr_r[0] = (x0 * wn0 + x1 * wn1) + x2 * wn2
+        w_nr_r[1] = (yr0 * wn0 + yr1 * wn1) + yr2 * wn2
+        w_nr_r[2] = (zr0 * wn0 + zr1 * wn1) + zr2 * wn2
+        coef = filter_coefficients_k(
+            gvp.w_dot_filter_omega, dt, gvp.filter_zeta, gvp.filter_semi_implicit
+        )
+        w_x_dot = gs.w_x_dot[i]
+        filter_step_k(gs.w_x[i], w_x_dot, gs.w_init[i], w_nr_r, coef)
+        gs.w_init[i] = False
+        for k in range(3):
+            ref.w_nr_r_dot[i, k] = _clip(w_x_dot[k], -gvp.w_dot_max, gvp.w_dot_max)
+        gs.chi[i], gs.gamma[i], gs.turn[i], gs.mu_cmd[i] = chi_r, gam_r, turn, mu
+        for k in range(4):
+            gs.q_prev[i, k] = q_nr[k]
+        gs.init[i] = False
+        ref.chi[i], ref.gamma[i], ref.mu[i] = chi_r, gam_r, mu_f
 
 
 @kernel
 def _governor_loop(gvp, gs, dt, Va, x_w_n, q_nd, w_nd_d, w_nd_d_dot, ref):
-    for i in range(q_nd.shape[0]):
-        governor_step_k(
-            gvp, gs, i, dt, Va[i], x_w_n[i], q_nd[i], w_nd_d[i], w_nd_d_dot[i], ref
-        )
+    governor_step_k(
+        gvp, gs, 0, q_nd.shape[0], dt, Va, x_w_n, q_nd, w_nd_d, w_nd_d_dot, ref
+    )
 
 
 def _copy(a: ArrayLike, shape: tuple[int, ...], dtype: type = np.float64) -> NDArray:

@@ -23,8 +23,10 @@ residual slot for ``LAYER_RESIDUAL``, -1 otherwise), looped over in the compiled
 composer. Codes from :data:`LAYER_USER0` on are reserved for registered layers; an
 unknown code is an inactive layer.
 
-Compiled kernels, one aircraft ``i`` each (the compiled driver calls them directly on
-``SubsumptionGuidance.params``, ``.codes``, ``.slots``, ``.kstate``):
+Compiled kernels, per aircraft ``i`` for the rows ``i0 <= i < i1`` (the compiled driver
+calls them directly on ``SubsumptionGuidance.params``, ``.codes``, ``.slots``,
+``.kstate``, once per env and substep: an out-of-line call per aircraft copied ~530
+machine words of arguments, more than the work it did):
 ``compose_k`` (eqs. 18-19), ``guidance_step_k`` (compose, sign continuity, the §6.8 rate
 filter and clip, the speed subsumption, the outputs) and ``guidance_waypoint_k``
 (waypoint switching only, for the action modes that bypass the guidance).
@@ -493,110 +495,119 @@ def _append_k(q_na, w_na_a, active, q_l, w_l, R_l, q_new, w_new):
 
 
 @kernel
-def compose_k(gp, codes, slots, sens, i, dt, gs, residuals_i, out):
-    """Evaluate the layers of aircraft i in order and compose them (eqs. 18-19).
+def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out):
+    """Evaluate the layers of each aircraft i0 <= i < i1 in order and compose them
+    (eqs. 18-19), one aircraft at a time.
 
     Args:
         gp: :class:`GuidanceParams`.
         codes, slots: (L,) int64 layer codes and slots (:func:`layer_codes`).
         sens: :class:`Sensors`.
-        i: aircraft.
+        i0, i1: the aircraft (rows of every n-first array).
         dt: step [s].
         gs: :class:`GuidanceKernelState` (waypoint index, latches, layer filters
             updated; q_prev and the rate filter untouched).
-        residuals_i: (R, 3) the residual slots' rotation vectors [rad].
+        residuals: (n, R, 3) the residual slots' rotation vectors [rad].
         out: :class:`GuidanceKernelOut`; writes q_nd, w_nd_d, activity, q_layers,
-            w_layers, q_frames, w_frames at row i.
+            w_layers, q_frames, w_frames at rows i.
     """
-    work = gs.work
-    q_n, w_n = work.q[i, 3], work.v[i, 8]
-    _set_identity(q_n, w_n)  # start in n: q = identity, w = 0
-    p_n, v_n = sens.p_n[i], sens.v_n[i]
-    L = codes.shape[0]
-    for l in range(L):
-        if l == 0:
-            q_na, w_na = q_n, w_n
-        else:
-            q_na, w_na = out.q_frames[i, l - 1], out.w_frames[i, l - 1]
-        q_l, w_l = out.q_layers[i, l], out.w_layers[i, l]
-        code = codes[l]
-        if code == LAYER_WAYPOINT:
-            waypoint_switch_k(
-                gs.waypoints_n, gs.R_sw, gs.wp_count, gs.wp_index, gs.arrived, i, p_n
-            )
-            active = gs.wp_count[i] > 0
-            if active:
-                p_wp_n = gs.waypoints_n[i, gs.wp_index[i]]
-                waypoint_task_k(gp, work, i, q_na, w_na, p_n, v_n, p_wp_n, q_l, w_l)
+    for i in range(i0, i1):
+        residuals_i = residuals[i]
+        work = gs.work
+        q_n, w_n = work.q[i, 3], work.v[i, 8]
+        _set_identity(q_n, w_n)  # start in n: q = identity, w = 0
+        p_n, v_n = sens.p_n[i], sens.v_n[i]
+        L = codes.shape[0]
+        for l in range(L):
+            if l == 0:
+                q_na, w_na = q_n, w_n
             else:
+                q_na, w_na = out.q_frames[i, l - 1], out.w_frames[i, l - 1]
+            q_l, w_l = out.q_layers[i, l], out.w_layers[i, l]
+            code = codes[l]
+            if code == LAYER_WAYPOINT:
+                waypoint_switch_k(
+                    gs.waypoints_n,
+                    gs.R_sw,
+                    gs.wp_count,
+                    gs.wp_index,
+                    gs.arrived,
+                    i,
+                    p_n,
+                )
+                active = gs.wp_count[i] > 0
+                if active:
+                    p_wp_n = gs.waypoints_n[i, gs.wp_index[i]]
+                    waypoint_task_k(gp, work, i, q_na, w_na, p_n, v_n, p_wp_n, q_l, w_l)
+                else:
+                    _set_identity(q_l, w_l)
+            elif code == LAYER_COLLISION:
+                active = collision_task_k(
+                    gp,
+                    sens,
+                    i,
+                    gs.latch_id,
+                    gs.latch_is_uav,
+                    gs.latch_sign,
+                    work,
+                    q_na,
+                    w_na,
+                    q_l,
+                    w_l,
+                )
+            elif code == LAYER_GROUND:
+                active = ground_task_k(
+                    gp, sens, i, gs.ground_active, work, q_na, w_na, q_l, w_l
+                )
+            elif code == LAYER_WIND:
+                active = wind_task_k(
+                    gp,
+                    sens,
+                    i,
+                    dt,
+                    gs.wind_x,
+                    gs.wind_x_dot,
+                    gs.wind_init,
+                    work,
+                    q_na,
+                    w_na,
+                    q_l,
+                    w_l,
+                )
+            elif code == LAYER_RESIDUAL:
+                r = slots[l]
+                active = residual_task_k(
+                    gp,
+                    i,
+                    r,
+                    dt,
+                    gs.res_q_prev,
+                    gs.res_x,
+                    gs.res_x_dot,
+                    gs.res_init,
+                    work,
+                    residuals_i[r],
+                    q_l,
+                    w_l,
+                )
+            else:  # a code without a layer (registered layers come later): inactive
+                active = False
                 _set_identity(q_l, w_l)
-        elif code == LAYER_COLLISION:
-            active = collision_task_k(
-                gp,
-                sens,
-                i,
-                gs.latch_id,
-                gs.latch_is_uav,
-                gs.latch_sign,
-                work,
+            out.activity[i, l] = active
+            _append_k(
                 q_na,
                 w_na,
+                active,
                 q_l,
                 w_l,
+                work.R[i, 0],
+                out.q_frames[i, l],
+                out.w_frames[i, l],
             )
-        elif code == LAYER_GROUND:
-            active = ground_task_k(
-                gp, sens, i, gs.ground_active, work, q_na, w_na, q_l, w_l
-            )
-        elif code == LAYER_WIND:
-            active = wind_task_k(
-                gp,
-                sens,
-                i,
-                dt,
-                gs.wind_x,
-                gs.wind_x_dot,
-                gs.wind_init,
-                work,
-                q_na,
-                w_na,
-                q_l,
-                w_l,
-            )
-        elif code == LAYER_RESIDUAL:
-            r = slots[l]
-            active = residual_task_k(
-                gp,
-                i,
-                r,
-                dt,
-                gs.res_q_prev,
-                gs.res_x,
-                gs.res_x_dot,
-                gs.res_init,
-                work,
-                residuals_i[r],
-                q_l,
-                w_l,
-            )
-        else:  # a code without a layer (registered layers come later): inactive
-            active = False
-            _set_identity(q_l, w_l)
-        out.activity[i, l] = active
-        _append_k(
-            q_na,
-            w_na,
-            active,
-            q_l,
-            w_l,
-            work.R[i, 0],
-            out.q_frames[i, l],
-            out.w_frames[i, l],
-        )
-    for k in range(4):
-        out.q_nd[i, k] = out.q_frames[i, L - 1, k]
-    for k in range(3):
-        out.w_nd_d[i, k] = out.w_frames[i, L - 1, k]
+        for k in range(4):
+            out.q_nd[i, k] = out.q_frames[i, L - 1, k]
+        for k in range(3):
+            out.w_nd_d[i, k] = out.w_frames[i, L - 1, k]
 
 
 @kernel_inline
@@ -626,63 +637,70 @@ def _waypoint_out(gs, i, out):
 
 
 @kernel
-def guidance_step_k(gp, codes, slots, sens, i, dt, gs, residuals_i, Vd_i, out):
-    """One guidance step of aircraft i: everything :class:`SubsumptionGuidance` does.
+def guidance_step_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, Vd_rows, out):
+    """One guidance step of each aircraft i0 <= i < i1: everything
+    :class:`SubsumptionGuidance` does.
 
     :func:`compose_k`, then q_nd made sign-continuous with ``gs.q_prev`` (PHYSICS
     §1.2; not on the first step after a reset), w_nd_d through the §6.8 filter
     (``gs.w_x``) whose derivative, clipped to ``w_dot_max``, is w_nd_d_dot; the
-    airspeed command ``Vd_i`` [m/s] capped at ``gp.Vd`` while a safety layer above the
-    lowest residual slot is active (``speed_subsumption``); waypoint and latch outputs.
+    airspeed command ``Vd_rows[i]`` [m/s] capped at ``gp.Vd`` while a safety layer above
+    the lowest residual slot is active (``speed_subsumption``); waypoint and latch
+    outputs.
 
-    Args: as :func:`compose_k`, plus ``Vd_i`` the desired airspeed [m/s].
-    Writes every field of ``out`` at row i.
+    Args: as :func:`compose_k`, plus ``Vd_rows`` (n,) the desired airspeeds [m/s].
+    Writes every field of ``out`` at rows i.
     """
-    compose_k(gp, codes, slots, sens, i, dt, gs, residuals_i, out)
-    q_nd = out.q_nd[i]
-    init = gs.w_init[i]
-    if not init:
-        quat_make_continuous_k(q_nd, gs.q_prev[i], q_nd)  # PHYSICS §1.2
-    coef = filter_coefficients_k(
-        gp.w_dot_filter_omega, dt, gp.filter_zeta, gp.filter_semi_implicit
-    )
-    w_x_dot = gs.w_x_dot[i]
-    filter_step_k(gs.w_x[i], w_x_dot, init, out.w_nd_d[i], coef)  # §6.8
-    gs.w_init[i] = False
-    for k in range(3):
-        out.w_nd_d_dot[i, k] = min(max(w_x_dot[k], -gp.w_dot_max), gp.w_dot_max)
-    for k in range(4):
-        gs.q_prev[i, k] = q_nd[k]
-    Vd = Vd_i
-    if gp.speed_subsumption and _speed_gated(codes, out.activity[i]):
-        Vd = min(Vd, gp.Vd)
-    out.Vd[i] = Vd
-    _waypoint_out(gs, i, out)
-    out.collision_id[i] = gs.latch_id[i]
-    out.collision_is_uav[i] = gs.latch_is_uav[i]
-    out.collision_sign[i] = gs.latch_sign[i]
+    compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out)
+    for i in range(i0, i1):
+        Vd_i = Vd_rows[i]
+        q_nd = out.q_nd[i]
+        init = gs.w_init[i]
+        if not init:
+            quat_make_continuous_k(q_nd, gs.q_prev[i], q_nd)  # PHYSICS §1.2
+        coef = filter_coefficients_k(
+            gp.w_dot_filter_omega, dt, gp.filter_zeta, gp.filter_semi_implicit
+        )
+        w_x_dot = gs.w_x_dot[i]
+        filter_step_k(gs.w_x[i], w_x_dot, init, out.w_nd_d[i], coef)  # §6.8
+        gs.w_init[i] = False
+        for k in range(3):
+            out.w_nd_d_dot[i, k] = min(max(w_x_dot[k], -gp.w_dot_max), gp.w_dot_max)
+        for k in range(4):
+            gs.q_prev[i, k] = q_nd[k]
+        Vd = Vd_i
+        if gp.speed_subsumption and _speed_gated(codes, out.activity[i]):
+            Vd = min(Vd, gp.Vd)
+        out.Vd[i] = Vd
+        _waypoint_out(gs, i, out)
+        out.collision_id[i] = gs.latch_id[i]
+        out.collision_is_uav[i] = gs.latch_is_uav[i]
+        out.collision_sign[i] = gs.latch_sign[i]
 
 
 @kernel
-def guidance_waypoint_k(gs, i, p_n, out):
+def guidance_waypoint_k(gs, i0, i1, p_n_rows, out):
     """Waypoint switching only (action modes that bypass the guidance): switch
-    aircraft i at position ``p_n`` (3,) and write arrived, wp_index, p_wp_n."""
-    waypoint_switch_k(
-        gs.waypoints_n, gs.R_sw, gs.wp_count, gs.wp_index, gs.arrived, i, p_n
-    )
-    _waypoint_out(gs, i, out)
+    aircraft i0 <= i < i1 at positions ``p_n_rows`` (n, 3) and write arrived,
+    wp_index, p_wp_n."""
+    for i in range(i0, i1):
+        waypoint_switch_k(
+            gs.waypoints_n, gs.R_sw, gs.wp_count, gs.wp_index, gs.arrived, i,
+            p_n_rows[i],
+        )  # fmt: skip
+        _waypoint_out(gs, i, out)
 
 
 @kernel
 def _compose_loop(gp, codes, slots, sens, dt, gs, residuals, out):
-    for i in range(sens.p_n.shape[0]):
-        compose_k(gp, codes, slots, sens, i, dt, gs, residuals[i], out)
+    compose_k(gp, codes, slots, sens, 0, sens.p_n.shape[0], dt, gs, residuals, out)
 
 
 @kernel
 def _guidance_loop(gp, codes, slots, sens, dt, gs, residuals, Vd, out):
-    for i in range(sens.p_n.shape[0]):
-        guidance_step_k(gp, codes, slots, sens, i, dt, gs, residuals[i], Vd[i], out)
+    guidance_step_k(
+        gp, codes, slots, sens, 0, sens.p_n.shape[0], dt, gs, residuals, Vd, out
+    )
 
 
 # ------------------------------------------------------------------ batched wrappers
