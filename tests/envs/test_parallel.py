@@ -87,20 +87,14 @@ def test_zero_residual_is_baseline():
     from uav_subsume_env.envs.core import Simulator
 
     ref = Simulator(a.world, 1, 3, a.sim_config)
-    sc = a.scenario
-    x0 = a._trim_x(a._p0, a._hd0, wind_n=np.asarray(sc.mean_wind_n))
-    ref.reset(
-        x0.reshape(1, 3, 13),
-        a._wps.reshape(1, 3, -1, 3),
-        [np.random.SeedSequence(2).spawn(2)[0]],
-        R_sw=np.broadcast_to(a._radii, (1, 3, len(a._radii))),
-    )
-    # city has start jitter: compare against the env's own start instead
+    sc, eng = a.scenario, a.engine
+    wps, radii = eng.waypoints, eng.switch_radii
+    # city has start jitter: compare against the env's own start
     ref.reset(
         a.sim.x.reshape(1, 3, 13),
-        a._wps.reshape(1, 3, -1, 3),
+        wps.reshape(1, 3, -1, 3),
         [np.random.SeedSequence(2).spawn(2)[0]],
-        R_sw=np.broadcast_to(a._radii, (1, 3, len(a._radii))),
+        R_sw=np.broadcast_to(radii, (1, 3, len(radii))),
     )
     for _ in range(3):
         a.step({ag: np.zeros(3) for ag in a.agents})

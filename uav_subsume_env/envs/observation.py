@@ -37,7 +37,6 @@ __all__ = [
     "reward_terms",
     "reward_weights",
     "clearance_violation",
-    "residual_commands",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -364,7 +363,7 @@ def sim_sources(
     """
     inp, air = sim.sensors, sim.air
     nb_rel, nb_mask = neighbours(inp.p_n, inp.v_n, sim.alive, n_envs, n_neighbours)
-    wps = sim.guidance.state.waypoint
+    ks = sim.guidance.kstate  # read only: no public copy of the whole guidance state
     return ObsSources(
         x=sim.x,
         v_n=inp.v_n,
@@ -377,8 +376,8 @@ def sim_sources(
         wind_n=sim.wind_n,
         agl=sim.agl,
         p_wp_n=sim.p_wp_n,
-        wp_index=wps.index,
-        wp_count=wps.count,
+        wp_index=ks.wp_index.copy(),
+        wp_count=ks.wp_count.copy(),
         p_o_n=inp.p_o_n,
         p_o_dot_n=inp.p_o_dot_n,
         obstacle_id=inp.obstacle_id,
@@ -545,24 +544,3 @@ def clearance_violation(
         + np.maximum(0.0, 1.0 - agl / rewards.agl_margin)
         + np.maximum(0.0, 1.0 - uav_distance / rewards.separation_margin)
     )
-
-
-def residual_commands(
-    A: FloatArray,
-    n_slots: int,
-    max_angle: float,
-    Vd: float,
-    speed_offset_max: float,
-    residual_speed: bool,
-) -> tuple[FloatArray, FloatArray | None, FloatArray]:
-    """Residual-mode actions (n, 3 R [+1]) in [-1, 1] to simulator commands.
-
-    Returns:
-        ``residuals (n, R, 3)`` rotation vectors [rad] (``A * max_angle``; guidance
-        clips the norm), ``Vd (n,)`` desired airspeed [m/s] or None without the speed
-        offset, and ``effort (n,)`` the squared norm of the normalised action.
-    """
-    n = A.shape[0]
-    res = A[:, : 3 * n_slots].reshape(n, n_slots, 3) * max_angle
-    Vd_out = Vd + A[:, 3 * n_slots] * speed_offset_max if residual_speed else None
-    return res, Vd_out, np.sum(A * A, axis=1)

@@ -1,12 +1,12 @@
 """The PettingZoo ``ParallelEnv``: teams of fixed-wing UAVs in a city.
 
-Dicts keyed by agent name exist only here; everything below is batched arrays over
-aircraft (:class:`~uav_subsume_env.envs.core.Simulator`).
+A view of the episode engine (:class:`~uav_subsume_env.envs.engine.Engine`, E = 1):
+dicts keyed by agent name exist only here; everything below is batched arrays over
+aircraft.
 """
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import numpy as np
@@ -14,18 +14,10 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
-from .observation import (
-    REWARD_TERMS,
-    ObservationLayout,
-    ObsSources,
-    build_observations,
-    make_layout,
-    residual_commands,
-    reward_terms,
-    reward_weights,
-    sim_sources,
-)
-from .scenario import Scenario, episode_streams, make_scenario
+from .core import CRASH_NAMES
+from .engine import Engine
+from .observation import REWARD_TERMS
+from .scenario import Scenario
 
 __all__ = ["UavSubsumeParallelEnv", "parallel_env", "raw_env", "env"]
 
@@ -197,86 +189,24 @@ class UavSubsumeParallelEnv(ParallelEnv):
         render_mode: str | None = None,
         **overrides: Any,
     ) -> None:
-        sc = make_scenario(scenario, **overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode {render_mode!r} is not supported; allowed: None, "
                 f"{self.metadata['render_modes']}"
             )
         self._init_args = (scenario, render_mode, dict(overrides))
-        self.scenario = sc
         self.render_mode = render_mode
-        self._build()
-
-    # pickling: rebuild from the constructor arguments, then restore the state
-    def __getstate__(self) -> dict[str, Any]:
-        return {"init": self._init_args, "dyn": self._dynamic_state()}
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        scenario, render_mode, overrides = state["init"]
-        self.__init__(scenario, render_mode, **overrides)
-        if state["dyn"] is not None:
-            self.__dict__.update(state["dyn"])
-
-    def _dynamic_state(self) -> dict[str, Any] | None:
-        if not getattr(self, "_was_reset", False):
-            return None
-        keep = (
-            "sim", "agents", "_step_count", "_seed_seq", "_jitter_rng", "_traj",
-            "_clipped_total", "_returns", "_max_cycles", "_was_reset",
-        )  # fmt: skip
-        return {k: self.__dict__[k] for k in keep if k in self.__dict__}
-
-    def _build(self) -> None:
-        from uav_subsume_env.dynamics import fixedwing as fw
-        from uav_subsume_env.dynamics.airframe import AEROSONDE_50
-
-        from .core import SimConfig, Simulator
-
-        sc = self.scenario
-        self.world = sc.build_world()
+        #: the episode engine (E = 1) this env is a view of
+        self.engine = eng = Engine(scenario, 1, **overrides)
+        self.scenario = sc = eng.scenario
+        self.world, self.sim, self.sim_config = eng.world, eng.sim, eng.sim_config
+        self.airframe, self.layers = eng.airframe, eng.layers
+        self.residual_slots, self.layout = eng.residual_slots, eng.layout
         self.possible_agents = list(sc.agents)
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
-        U = sc.n_uavs
-        self.layers = sc.resolved_layers
-        self.sim_config = SimConfig(
-            airframe=AEROSONDE_50,
-            guidance=sc.guidance_config,
-            layers=self.layers,
-            dryden=sc.dryden,
-            mean_wind_n=sc.mean_wind_n,
-            dt=sc.physics_dt,
-            r_uav_collision=sc.r_uav_collision,
-            detect_k=sc.detect_k,
-            uav_k=sc.uav_k,
-        )
-        self.sim = Simulator(self.world, 1, U, self.sim_config)
-        self.airframe = self.sim_config.airframe
-        self._p0, self._hd0 = sc.nominal_starts(self.world)
-        self._wps = sc.waypoint_lists(self.world, self._p0)  # (U, W, 3)
-        W = self._wps.shape[1]
-        self._radii = sc.switch_radii(W)
-        self._plan = np.concatenate(
-            [self._wps, np.broadcast_to(self._radii[None, :, None], (U, W, 1))], axis=2
-        )
-        self.layout: ObservationLayout = make_layout(
-            self.sim.n_candidates, sc.n_neighbours, W, self.layers
-        )
-        self._obs_dtype = np.dtype(sc.obs_dtype)
-        self._trim_x = functools.partial(fw.trim_state, self.airframe, sc.Vd)
-        self.residual_slots = sc.residual_slots
-        dm = float(self.airframe.delta_max)
-        mode = sc.action_mode
-        if mode == "residual":
-            adim = 3 * len(self.residual_slots) + int(sc.residual_speed)
-            lo, hi = -np.ones(adim), np.ones(adim)
-        elif mode == "guidance":
-            lo, hi = -np.ones(7), np.ones(7)
-        else:
-            lo = np.array([-dm, -dm, -dm, 0.0])
-            hi = np.array([dm, dm, dm, 1.0])
-        self._act_lo, self._act_hi = lo, hi
+        self._obs_dtype = eng.obs_dtype
+        lo, hi = eng.action_low, eng.action_high
         self._act_box = spaces.Box(
             _outward_f32(lo, False), _outward_f32(hi, True), dtype=np.float32
         )
@@ -287,13 +217,30 @@ class UavSubsumeParallelEnv(ParallelEnv):
         self.state_space = spaces.Box(
             -np.inf,
             np.inf,
-            shape=(U * self._state_fields + 1,),
+            shape=(sc.n_uavs * self._state_fields + 1,),
             dtype=self._obs_dtype,
         )
-        self._max_cycles = sc.steps_limit
-        self._seed_seq = np.random.SeedSequence()
         self._was_reset = False
         self._fig = None
+
+    # pickling: rebuild from the constructor arguments, then restore the state
+    def __getstate__(self) -> dict[str, Any]:
+        return {"init": self._init_args, "dyn": self._dynamic_state()}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        scenario, render_mode, overrides = state["init"]
+        self.__init__(scenario, render_mode, **overrides)
+        if state["dyn"] is not None:
+            self.__dict__.update(state["dyn"])
+            self.sim = self.engine.sim
+
+    def _dynamic_state(self) -> dict[str, Any] | None:
+        if not getattr(self, "_was_reset", False):
+            return None
+        keep = (
+            "engine", "agents", "_traj", "_clipped_total", "_returns", "_was_reset",
+        )  # fmt: skip
+        return {k: self.__dict__[k] for k in keep if k in self.__dict__}
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> spaces.Box:
@@ -318,13 +265,11 @@ class UavSubsumeParallelEnv(ParallelEnv):
     @property
     def max_cycles(self) -> int:
         """Agent steps until truncation (settable, e.g. by PettingZoo's api test)."""
-        return self._max_cycles
+        return self.engine.max_cycles
 
     @max_cycles.setter
     def max_cycles(self, value: int) -> None:
-        if int(value) != value or value < 1:
-            raise ValueError(f"max_cycles must be an integer >= 1, got {value!r}")
-        self._max_cycles = min(int(value), self.scenario.steps_limit)
+        self.engine.max_cycles = value
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -340,41 +285,27 @@ class UavSubsumeParallelEnv(ParallelEnv):
         Returns:
             ``(observations, infos)`` for every agent.
         """
-        if seed is not None:
-            if isinstance(seed, bool) or int(seed) != seed or seed < 0:
-                raise ValueError(f"seed must be an integer >= 0 or None, got {seed!r}")
-            self._seed_seq = np.random.SeedSequence(int(seed))
-        turb_ss, jitter_ss = episode_streams(self._seed_seq)
-        self._jitter_rng = np.random.default_rng(jitter_ss)
-        sc, U = self.scenario, self.scenario.n_uavs
-        p0, hd = sc.jittered_starts(self._p0, self._hd0, self._jitter_rng)
-        x0 = self._trim_x(p0, hd, wind_n=np.asarray(sc.mean_wind_n))
-        self.sim.reset(
-            x0.reshape(1, U, 13),
-            self._wps.reshape(1, U, -1, 3),
-            [turb_ss],
-            R_sw=np.broadcast_to(self._radii, (1, U, len(self._radii))),
-        )
+        O = self.engine.reset(None if seed is None else [seed])
+        U = self.scenario.n_uavs
         self.agents = list(self.possible_agents)
-        self._step_count = 0
         self._clipped_total = np.zeros(U, np.int64)
         self._returns = np.zeros(U)
         self._traj = [self.sim.x[:, 0:3].copy()]
         self._was_reset = True
-        obs = self._observations()
+        obs = {a: O[self._index[a]] for a in self.agents}
         infos = {a: {"t": 0.0, "wp_index": 0} for a in self.agents}
         if self.render_mode == "human":
             self.render()
         return obs, infos
 
     # ------------------------------------------------------------------ step
-    def _stack_actions(self, actions: dict[str, Any]) -> tuple[FloatArray, np.ndarray]:
+    def _stack_actions(self, actions: dict[str, Any]) -> FloatArray:
         if not isinstance(actions, dict):
             raise ValueError(
                 f"actions must be a dict {{agent: array}}, got {type(actions).__name__}"
             )
         U = self.scenario.n_uavs
-        adim = self._act_lo.shape[0]
+        adim = self.engine.action_dim
         A = np.zeros((U, adim))
         live = set(self.agents)
         for agent, a in actions.items():
@@ -401,9 +332,7 @@ class UavSubsumeParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing action for live agent(s) {missing}")
-        lo, hi = self._act_lo, self._act_hi
-        n_clip = np.sum((A < lo) | (A > hi), axis=1)
-        return np.clip(A, lo, hi), n_clip
+        return A
 
     def step(self, actions: dict[str, Any]):
         """One agent step (``substeps`` physics substeps with the action held).
@@ -419,86 +348,32 @@ class UavSubsumeParallelEnv(ParallelEnv):
             raise RuntimeError("step() called before reset()")
         if not self.agents:
             raise RuntimeError("step() called after the episode ended; call reset()")
-        A, n_clip = self._stack_actions(actions)
-        sc, sim = self.scenario, self.sim
-        mode = sc.action_mode
-        Vd = None
-        if mode == "residual":
-            res, Vd, effort = residual_commands(
-                A,
-                len(self.residual_slots),
-                sc.residual_max_angle,
-                sc.Vd,
-                sc.speed_offset_max,
-                sc.residual_speed,
-            )
-        elif mode == "guidance":
-            from uav_subsume_env.rotations import quat_from_rotvec, quat_multiply
-
-            q0 = quat_multiply(
-                sim.q_nw, quat_from_rotvec(A[:, 0:3] * sc.guidance_max_angle)
-            )
-            w_cmd = A[:, 3:6] * sc.guidance_max_rate
-            Vd = sc.Vd + A[:, 6] * sc.speed_offset_max
-            effort = np.sum(A * A, axis=1)
-        else:
-            scale = np.array([self.airframe.delta_max] * 3 + [1.0])
-            effort = np.sum((A / scale) ** 2, axis=1)
-
-        p_start = sim.x[:, 0:3].copy()
-        wp_start = sim.p_wp_n
-        idx_start = sim.wp_index
-        rw = sc.rewards
-        margins = (rw.clearance_margin, rw.agl_margin, rw.separation_margin)
-        if mode == "residual":
-            summary = sim.run(sc.substeps, residuals=res, Vd=Vd, margins=margins)
-        elif mode == "guidance":
-            # q_nd carried along by its rate feed-forward over the substeps
-            q_cmd = (q0, w_cmd, np.zeros_like(w_cmd))
-            summary = sim.run(
-                sc.substeps, q_cmd=q_cmd, Vd=Vd, shadow=True, propagate=True,
-                margins=margins,
-            )  # fmt: skip
-        else:
-            summary = sim.run(sc.substeps, surfaces=A, shadow=True, margins=margins)
-        crashed, arrived, margin = summary
-        self._step_count += 1
-        self._traj.append(sim.x[:, 0:3].copy())
-
-        p_end = sim.x[:, 0:3]
-        d0 = np.linalg.norm(wp_start - p_start, axis=1)
-        d1 = np.linalg.norm(wp_start - p_end, axis=1)
-        switched = (sim.wp_index > idx_start) & ~arrived
-        terms = reward_terms(d0, d1, switched, arrived, crashed, margin, effort)
-        rew = terms @ reward_weights(rw)
-        self._returns += rew
-        self._clipped_total += n_clip
-
-        truncate = self._step_count >= self._max_cycles
-        obs = self._observations()
-        rewards, terms_d, truncs, infos = {}, {}, {}, {}
-        from .core import CRASH_NAMES
-
-        kind = sim.collision_kind
-        t_now = float(sim.t[0])
+        r = self.engine.step(self._stack_actions(actions))
+        self._traj.append(self.sim.x[:, 0:3].copy())
+        self._returns += r.rewards
+        self._clipped_total += r.clipped
+        ev = r.events
+        t_now = float(self.sim.t[0])
+        wp_index = self.sim.wp_index
+        obs, rewards, terms_d, truncs, infos = {}, {}, {}, {}, {}
         for a in self.agents:
             i = self._index[a]
-            done = bool(crashed[i] or arrived[i])
-            rewards[a] = float(rew[i])
-            terms_d[a] = done
-            truncs[a] = bool(truncate and not done)
+            obs[a] = r.observations[i]
+            rewards[a] = float(r.rewards[i])
+            terms_d[a] = bool(r.terminated[i])
+            truncs[a] = bool(r.truncated[i])
             infos[a] = {
                 "t": t_now,
                 "events": {
-                    "crashed": bool(crashed[i]),
-                    "collision": CRASH_NAMES.get(int(kind[i]), "unknown"),
-                    "arrived": bool(arrived[i]),
-                    "waypoint_switched": bool(switched[i]),
+                    "crashed": bool(ev.crashed[i]),
+                    "collision": CRASH_NAMES.get(int(ev.collision_kind[i]), "unknown"),
+                    "arrived": bool(ev.arrived[i]),
+                    "waypoint_switched": bool(ev.waypoint_switched[i]),
                 },
-                "activity": self._activity_dict(i),
-                "reward_terms": dict(zip(REWARD_TERMS, terms[i].tolist())),
-                "wp_index": int(sim.wp_index[i]),
-                "clipped": int(n_clip[i]),
+                "activity": dict(zip(self.layers, r.activity[i].tolist())),
+                "reward_terms": dict(zip(REWARD_TERMS, r.reward_terms[i].tolist())),
+                "wp_index": int(wp_index[i]),
+                "clipped": int(r.clipped[i]),
                 "clipped_total": int(self._clipped_total[i]),
             }
         self.agents = [a for a in self.agents if not (terms_d[a] or truncs[a])]
@@ -506,42 +381,10 @@ class UavSubsumeParallelEnv(ParallelEnv):
             self.render()
         return obs, rewards, terms_d, truncs, infos
 
-    def _baseline(self):
-        """The baseline's (guidance output, reference) of the last substep, or None
-        right after a reset (in guidance / surfaces modes: the simulator's shadow)."""
-        out, ref = self.sim.guidance_out, self.sim.reference
-        return (out, ref) if out is not None else None
-
-    def _activity_dict(self, i: int) -> dict[str, bool]:
-        b = self._baseline()
-        if b is None:
-            return dict.fromkeys(self.layers, False)
-        return {k: bool(v) for k, v in zip(self.layers, b[0].activity[i])}
-
     # ------------------------------------------------------------------ observations
-    def _sources(self) -> ObsSources:
-        sim, sc = self.sim, self.scenario
-        U = sc.n_uavs
-        b = self._baseline()
-        if b is None:
-            q_nr = sim.q_nw
-            w_nr = np.zeros((U, 3))
-            Vd = np.full(U, sc.Vd)
-            act = np.zeros((U, len(self.layers)), bool)
-        else:
-            out, ref = b
-            q_nr, w_nr, Vd, act = ref.q_nr, ref.w_nr_r, out.Vd, out.activity
-        return sim_sources(
-            sim, 1, sc.n_neighbours, self._plan, sc.time_limit, q_nr, w_nr, Vd, act
-        )
-
-    def _observations(self) -> dict[str, NDArray]:
-        O = build_observations(self.layout, self._sources(), self._obs_dtype)
-        return {a: O[self._index[a]] for a in self.agents}
-
     def observe_all(self) -> NDArray:
         """(U, D) observations of every possible agent (dead ones frozen)."""
-        return build_observations(self.layout, self._sources(), self._obs_dtype)
+        return self.engine.observe()
 
     # ------------------------------------------------------------------ state
     def state(self) -> NDArray:
@@ -589,7 +432,7 @@ class UavSubsumeParallelEnv(ParallelEnv):
         kw = {
             "world": self.world,
             "trajectories": traj,
-            "waypoints": self._wps,
+            "waypoints": self.engine.waypoints,
             "alive": np.asarray(self.sim.alive),
             "crashed": np.asarray(self.sim.crashed),
             "names": self.possible_agents,

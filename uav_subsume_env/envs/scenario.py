@@ -222,6 +222,10 @@ class Scenario:
         guidance_overrides: extra :class:`~uav_subsume_env.guidance.GuidanceConfig`
             fields (e.g. ``{"box_length": 300.0}``).
         max_cycles: optional cap on agent steps (truncation); None: from time_limit.
+        airframe: the aircraft flown: a name in
+            :data:`~uav_subsume_env.dynamics.airframe.AIRFRAMES` (default
+            ``"aerosonde_50"``, Set B) or an
+            :class:`~uav_subsume_env.dynamics.airframe.Airframe`.
     """
 
     name: str = "custom"
@@ -260,6 +264,7 @@ class Scenario:
     rewards: RewardConfig = field(default_factory=RewardConfig)
     guidance_overrides: Mapping[str, Any] = field(default_factory=dict)
     max_cycles: int | None = None
+    airframe: Any = "aerosonde_50"  # a name in dynamics.airframe.AIRFRAMES, or Airframe
 
     def __post_init__(self) -> None:  # noqa: C901 - one check per field
         s = object.__setattr__
@@ -400,6 +405,7 @@ class Scenario:
         ):
             raise ValueError("Scenario.max_cycles must be None or an integer >= 1")
         _ = self.guidance_config  # validates the guidance overrides
+        _ = self.airframe_config  # validates the airframe
 
     # --------------------------------------------------------------- derived values
 
@@ -463,6 +469,40 @@ class Scenario:
             raise ValueError(
                 f"Scenario.guidance_overrides: {e}; allowed keys: {allowed}"
             ) from None
+
+    @property
+    def airframe_config(self):
+        """The :class:`~uav_subsume_env.dynamics.airframe.Airframe` flown (the
+        ``airframe`` field: a registered name or an ``Airframe``)."""
+        from uav_subsume_env.dynamics.airframe import AIRFRAMES, Airframe
+
+        af = self.airframe
+        if isinstance(af, Airframe):
+            return af
+        if isinstance(af, str) and af in AIRFRAMES:
+            return AIRFRAMES[af]
+        raise ValueError(
+            f"Scenario.airframe {af!r} is unknown; use one of {sorted(AIRFRAMES)} or "
+            "an Airframe"
+        )
+
+    @property
+    def sim_config(self):
+        """The :class:`~uav_subsume_env.envs.core.SimConfig` of this scenario (the
+        one construction path: every front-end flies this)."""
+        from .core import SimConfig
+
+        return SimConfig(
+            airframe=self.airframe_config,
+            guidance=self.guidance_config,
+            layers=self.resolved_layers,
+            dryden=self.dryden,
+            mean_wind_n=self.mean_wind_n,
+            dt=self.physics_dt,
+            r_uav_collision=self.r_uav_collision,
+            detect_k=self.detect_k,
+            uav_k=self.uav_k,
+        )
 
     @property
     def dryden(self):

@@ -1,7 +1,8 @@
 """Every UAV of M envs as one stable-baselines3 ``VecEnv`` (shared-policy training).
 
-:class:`UavSubsumeVecEnv` runs M envs of a scenario with U UAVs each in **one**
-batched :class:`~uav_subsume_env.envs.core.Simulator` (E = M) and presents the
+:class:`UavSubsumeVecEnv` is a view of the episode engine
+(:class:`~uav_subsume_env.envs.engine.Engine`, E = M: one batched simulator, one
+compiled call per step) that presents the
 ``num_envs = M * U`` UAVs to SB3 as independent slots, env-major (slot
 ``k = e * U + u`` is UAV ``u`` of env ``e``), so that one policy is trained on all of
 them (parameter sharing). Observations, rewards and terminations are those of the
@@ -61,15 +62,9 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
-from .observation import (
-    ObsSources,
-    build_observations,
-    residual_commands,
-    reward_terms,
-    reward_weights,
-    sim_sources,
-)
-from .scenario import Scenario, episode_streams
+from .core import CRASH_NAMES
+from .engine import Engine, _check_seed
+from .scenario import Scenario
 
 __all__ = ["UavSubsumeVecEnv", "make_vec_env"]
 
@@ -104,15 +99,13 @@ class UavSubsumeVecEnv(VecEnv):
         respawn: bool = False,
         **overrides: Any,
     ) -> None:
-        from .core import Simulator
-        from .parallel import UavSubsumeParallelEnv
+        from gymnasium import spaces
 
-        if isinstance(n_envs, bool) or int(n_envs) != n_envs or n_envs < 1:
-            raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
-        # the PettingZoo env is the template: the same world, simulator config,
-        # observation layout and spaces (one construction path for both views)
-        tmpl = UavSubsumeParallelEnv(scenario, **overrides)
-        sc = tmpl.scenario
+        from .parallel import _outward_f32
+
+        #: the episode engine (E = M) this VecEnv is a view of
+        self.engine = eng = Engine(scenario, n_envs, **overrides)
+        sc = eng.scenario
         if sc.action_mode != "residual":
             raise ValueError(
                 "UavSubsumeVecEnv supports action_mode 'residual' only, got "
@@ -120,46 +113,28 @@ class UavSubsumeVecEnv(VecEnv):
             )
         self._init_args = (scenario, int(n_envs), seed, bool(respawn), dict(overrides))
         self.scenario = sc
-        self.n_envs = M = int(n_envs)
-        self.n_uavs = U = sc.n_uavs
-        self.world = tmpl.world
-        self.layout = tmpl.layout
-        self.layers = tmpl.layers
-        self.residual_slots = tmpl.residual_slots
-        self.sim_config = tmpl.sim_config
-        self.sim = Simulator(self.world, M, U, self.sim_config)
+        self.n_envs = M = eng.n_envs
+        self.n_uavs = U = eng.n_uavs
+        self.world, self.layout, self.layers = eng.world, eng.layout, eng.layers
+        self.residual_slots, self.sim_config = eng.residual_slots, eng.sim_config
+        self.sim = eng.sim
         self.respawn = bool(respawn)
         self.render_mode = None
-        obs_space = tmpl.observation_space(tmpl.possible_agents[0])
-        act_space = tmpl.action_space(tmpl.possible_agents[0])
-        self._obs_dtype = obs_space.dtype
-        p0, hd0 = sc.nominal_starts(self.world)
-        self._p0, self._hd0 = p0, hd0
-        wps = sc.waypoint_lists(self.world, p0)  # (U, W, 3)
-        W = wps.shape[1]
-        self._radii = sc.switch_radii(W)  # (W,)
-        self._wps_e = np.broadcast_to(wps, (M, U, W, 3))
-        self._radii_e = np.broadcast_to(self._radii, (M, U, W))
-        plan = np.concatenate(
-            [wps, np.broadcast_to(self._radii[None, :, None], (U, W, 1))], axis=2
+        self._obs_dtype = eng.obs_dtype
+        lo, hi = eng.action_low, eng.action_high
+        act_space = spaces.Box(
+            _outward_f32(lo, False), _outward_f32(hi, True), dtype=np.float32
         )
-        self._plan = np.tile(plan, (M, 1, 1))  # (M U, W, 4)
-        self._trim_state = tmpl._trim_x
-        self._weights = reward_weights(sc.rewards)
-        lo, hi = tmpl._act_lo, tmpl._act_hi
-        self._act_lo, self._act_hi = lo, hi
-        self._max_cycles = sc.steps_limit
-        tmpl.close()
+        obs_space = spaces.Box(
+            -np.inf, np.inf, shape=(self.layout.size,), dtype=self._obs_dtype
+        )
         super().__init__(M * U, obs_space, act_space)
         N = self.num_envs
-        self._seed_seqs = [np.random.SeedSequence() for _ in range(M)]
         self._pending_seeds: list[int | None] = (
             [None] * M if seed is None else [int(seed) + e for e in range(M)]
         )
         if seed is not None:
             _check_seed(seed)
-        self._steps = np.zeros(M, np.int64)
-        self._fresh = np.ones(M * U, bool)  # slot (re)started since the last substep
         self._actions: NDArray | None = None
         self._ep_ret = np.zeros(N)
         self._ep_len = np.zeros(N, np.int64)
@@ -194,42 +169,12 @@ class UavSubsumeVecEnv(VecEnv):
         self._pending_seeds = [int(s) for s in seeds]
 
     # ------------------------------------------------------------------ reset
-    def _start_states(self, envs: NDArray[np.int64]) -> tuple[FloatArray, list]:
-        """x0 (M, U, 13) for ``envs`` (other rows zero) and their turbulence seeds,
-        drawn from each env's sequence exactly as ``UavSubsumeParallelEnv.reset``."""
-        sc, U = self.scenario, self.n_uavs
-        x0 = np.zeros((self.n_envs, U, 13))
-        x0[:, :, 6] = 1.0
-        p = np.empty((len(envs), U, 3))
-        hd = np.empty((len(envs), U))
-        turb = []
-        for i, e in enumerate(envs):  # per env reset, not per agent step
-            s = self._pending_seeds[e]
-            if s is not None:
-                self._seed_seqs[e] = np.random.SeedSequence(s)
-                self._pending_seeds[e] = None
-            turb_ss, jitter_ss = episode_streams(self._seed_seqs[e])
-            turb.append(turb_ss)
-            rng = np.random.default_rng(jitter_ss)
-            p[i], hd[i] = sc.jittered_starts(self._p0, self._hd0, rng)
-        xs = self._trim_state(
-            p.reshape(-1, 3), hd.reshape(-1), wind_n=np.asarray(sc.mean_wind_n)
-        )
-        x0[envs] = xs.reshape(len(envs), U, 13)
-        return x0, turb
-
     def _reset_envs(self, env_mask: NDArray[np.bool_]) -> None:
-        envs = np.flatnonzero(env_mask)
-        x0, turb = self._start_states(envs)
-        self.sim.reset(
-            x0,
-            self._wps_e,
-            turb,
-            env_mask=None if env_mask.all() else env_mask,
-            R_sw=self._radii_e,
-        )
-        self._steps[envs] = 0
-        self._fresh |= np.repeat(env_mask, self.n_uavs)
+        seeds = [s if m else None for s, m in zip(self._pending_seeds, env_mask)]
+        for e in np.flatnonzero(env_mask):
+            self._pending_seeds[e] = None
+        first = not self.engine._was_reset
+        self.engine.reset(seeds, None if first else env_mask)
         slots = np.repeat(env_mask, self.n_uavs)
         self._ep_ret[slots] = 0.0
         self._ep_len[slots] = 0
@@ -246,35 +191,6 @@ class UavSubsumeVecEnv(VecEnv):
         return self._observations()
 
     # ------------------------------------------------------------------ observations
-    def _sources(self) -> ObsSources:
-        sim, sc = self.sim, self.scenario
-        n = sim.n
-        out, ref = sim.guidance_out, sim.reference
-        fresh = self._fresh
-        if out is None or ref is None:
-            q_nr = sim.q_nw
-            w_nr = np.zeros((n, 3))
-            Vd = np.full(n, sc.Vd)
-            act = np.zeros((n, len(self.layers)), bool)
-        elif fresh.any():  # just reset: the PettingZoo env's "before the first step"
-            q_nr = np.where(fresh[:, None], sim.q_nw, ref.q_nr)
-            w_nr = np.where(fresh[:, None], 0.0, ref.w_nr_r)
-            Vd = np.where(fresh, sc.Vd, out.Vd)
-            act = np.where(fresh[:, None], False, out.activity)
-        else:
-            q_nr, w_nr, Vd, act = ref.q_nr, ref.w_nr_r, out.Vd, out.activity
-        return sim_sources(
-            sim,
-            self.n_envs,
-            sc.n_neighbours,
-            self._plan,
-            sc.time_limit,
-            q_nr,
-            w_nr,
-            Vd,
-            act,
-        )
-
     def _observations(self, O_all: NDArray | None = None) -> NDArray:
         """(num_envs, D): live slots observed, finished ones zero."""
         if O_all is None:
@@ -285,14 +201,14 @@ class UavSubsumeVecEnv(VecEnv):
 
     def observe_all(self) -> NDArray:
         """(num_envs, D) observations of every slot, finished ones frozen (not zero)."""
-        return build_observations(self.layout, self._sources(), self._obs_dtype)
+        return self.engine.observe()
 
     # ------------------------------------------------------------------ step
     def step_async(self, actions: NDArray) -> None:
         """Store ``actions`` (num_envs, A) for :meth:`step_wait`."""
         self._actions = actions
 
-    def step_wait(self) -> VecEnvStepReturn:  # noqa: C901 - one pass, in order
+    def step_wait(self) -> VecEnvStepReturn:
         """One agent step of every env; see the module docstring for the semantics.
 
         Returns:
@@ -303,87 +219,37 @@ class UavSubsumeVecEnv(VecEnv):
             raise RuntimeError("step() called before reset()")
         if self._actions is None:
             raise RuntimeError("step_wait() called without step_async()")
-        sim, sc = self.sim, self.scenario
-        M, U, N = self.n_envs, self.n_uavs, self.num_envs
-        A = np.asarray(self._actions, dtype=np.float64)
-        self._actions = None
-        adim = self._act_lo.shape[0]
-        if A.shape == (N,) and adim == 1:
-            A = A[:, None]
-        if A.shape != (N, adim):
-            raise ValueError(f"actions have shape {A.shape}, expected ({N}, {adim})")
-        live0 = np.array(sim.alive)  # (N,) alive at the step start
-        bad = ~np.all(np.isfinite(A), axis=1) & live0
-        if bad.any():
-            k = int(np.flatnonzero(bad)[0])
-            raise ValueError(
-                f"non-finite value in action of slot {k} (env {k // U}, uav_{k % U})"
-            )
-        A = np.where(live0[:, None], A, 0.0)
-        lo, hi = self._act_lo, self._act_hi
-        self.clipped_total += int(np.sum((A < lo) | (A > hi)))
-        A = np.clip(A, lo, hi)
-        res, Vd, effort = residual_commands(
-            A,
-            len(self.residual_slots),
-            sc.residual_max_angle,
-            sc.Vd,
-            sc.speed_offset_max,
-            sc.residual_speed,
-        )
-
-        p_start = np.array(sim.x[:, 0:3])
-        wp_start = sim.p_wp_n
-        idx_start = sim.wp_index
-        rw = sc.rewards
-        crashed, arrived, margin = sim.run(
-            sc.substeps,
-            residuals=res,
-            Vd=Vd,
-            margins=(rw.clearance_margin, rw.agl_margin, rw.separation_margin),
-        )
-        self._fresh[:] = False
-        self._steps += 1
-
-        p_end = sim.x[:, 0:3]
-        d0 = np.linalg.norm(wp_start - p_start, axis=1)
-        d1 = np.linalg.norm(wp_start - p_end, axis=1)
-        switched = (sim.wp_index > idx_start) & ~arrived
-        terms = reward_terms(d0, d1, switched, arrived, crashed, margin, effort)
-        rew = np.where(live0, terms @ self._weights, 0.0)
+        A, self._actions = self._actions, None
+        U, N = self.n_uavs, self.num_envs
+        r = self.engine.step(A)
+        self.clipped_total += int(r.clipped.sum())
+        live0, rew = r.live, r.rewards
         self._ep_ret += rew
         self._ep_len += live0
-
-        terminated = (crashed | arrived) & live0
-        env_trunc = self._steps >= self._max_cycles  # (M,)
-        truncated = live0 & ~terminated & np.repeat(env_trunc, U)
-        alive_env = np.asarray(sim.alive).reshape(M, U).any(axis=1)
-        env_done = env_trunc | ~alive_env  # (M,) -> reset now
+        terminated, truncated = r.terminated, r.truncated
+        env_done = self.engine.env_done()  # (M,) -> reset now
         padding_end = ~live0 & np.repeat(env_done, U)
         dones = terminated | truncated | padding_end
 
-        O_all = self.observe_all()  # the real last observation of every slot
+        O_all = r.observations  # the real last observation of every slot
         obs = self._observations(O_all)
         infos: list[dict[str, Any]] = [{} for _ in range(N)]
         finished = np.flatnonzero(terminated | truncated)
         if finished.size or padding_end.any():
-            from .core import CRASH_NAMES
-
-            kind = sim.collision_kind
+            ev = r.events
             now = time.perf_counter()
             for k in finished:  # finished UAV episodes only
-                trunc_k = bool(truncated[k])
                 infos[k] = {
                     "terminal_observation": O_all[k].copy(),
-                    "TimeLimit.truncated": trunc_k,
+                    "TimeLimit.truncated": bool(truncated[k]),
                     "episode": {
                         "r": float(self._ep_ret[k]),
                         "l": int(self._ep_len[k]),
                         "t": round(now - self._t_start, 6),
                     },
-                    "is_success": bool(arrived[k]),
-                    "crashed": bool(crashed[k]),
-                    "collision": CRASH_NAMES.get(int(kind[k]), "unknown"),
+                    "is_success": bool(ev.arrived[k]),
+                    "crashed": bool(ev.crashed[k]),
+                    "collision": CRASH_NAMES.get(int(ev.collision_kind[k]), "unknown"),
                     "env": int(k // U),
                     "uav": int(k % U),
                 }
@@ -409,22 +275,9 @@ class UavSubsumeVecEnv(VecEnv):
         """Restart the UAVs of ``slots`` alone at fresh (jittered) starts."""
         if not slots.any():
             return
-        M, U = self.n_envs, self.n_uavs
-        envs = np.flatnonzero(slots.reshape(M, U).any(axis=1))
-        emask = np.zeros(M, bool)
-        emask[envs] = True
-        x0, turb = self._start_states(envs)
-        self.sim.reset(
-            x0,
-            self._wps_e,
-            turb,
-            env_mask=emask,
-            R_sw=self._radii_e,
-            uav_mask=slots.reshape(M, U),
-        )
+        self.engine.respawn(slots)
         self._ep_ret[slots] = 0.0
         self._ep_len[slots] = 0
-        self._fresh |= slots
 
     # ------------------------------------------------------------------ VecEnv API
     def close(self) -> None:
@@ -476,11 +329,6 @@ class UavSubsumeVecEnv(VecEnv):
     def __setstate__(self, state: dict[str, Any]) -> None:
         scenario, M, seed, respawn, ov = state["init"]
         self.__init__(scenario, M, seed=seed, respawn=respawn, **ov)
-
-
-def _check_seed(seed: Any) -> None:
-    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0 or None, got {seed!r}")
 
 
 def make_vec_env(

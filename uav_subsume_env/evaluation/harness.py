@@ -263,7 +263,7 @@ def run_episode(
             obs, _, _, _, _ = env.step(actions)
     return builder.build(
         agents=tuple(base.possible_agents),
-        waypoints_n=np.asarray(base._wps),
+        waypoints_n=np.asarray(base.engine.waypoints),
         scenario=base.scenario.name,
         seed=int(seed),
         meta=_meta(spec, "env", base.scenario),
@@ -279,12 +279,12 @@ class _ChunkRecorder:
     def __init__(
         self,
         spec: EvalSpec,
-        base: Any,
+        engine: Any,
         sim: Any,
         seeds: Sequence[int],
         progress: ProgressFn | None,
     ) -> None:
-        sc = base.scenario
+        sc = engine.scenario
         self.sim, self.seeds, self.progress = sim, list(seeds), progress
         self.E, self.U = len(self.seeds), sc.n_uavs
         self.builders: list[RecordBuilder | None] = [
@@ -296,9 +296,9 @@ class _ChunkRecorder:
         self.prev_alive = np.array(sim.alive)
         self._build = dict(
             agents=tuple(sc.agents),
-            waypoints_n=np.asarray(base._wps),
+            waypoints_n=np.asarray(engine.waypoints),
             scenario=sc.name,
-            **_world_extras(base),
+            **_world_extras(engine),
         )
         self._meta = _meta(spec, "batched", sc)
 
@@ -343,48 +343,36 @@ def _run_batched_impl(
     progress: ProgressFn | None = None,
     tick: TickFn | None = None,
 ) -> list[EpisodeRecord]:
-    from uav_subsume_env.envs.core import Simulator
+    """Fly the zero-residual baseline of ``seeds`` side by side in one episode
+    engine (E = len(seeds)), recording every substep through the simulator's
+    ``substep_hook``; env e's episode is the one ``parallel_env`` flies with seed
+    ``seeds[e]``."""
+    from uav_subsume_env.envs.engine import Engine
 
     base = env.unwrapped if hasattr(env, "unwrapped") else env
     sc = base.scenario
-    E, U = len(seeds), sc.n_uavs
-    # start states exactly as the env draws them (jitter from the seed's stream)
-    x0 = np.empty((E, U, 13))
-    for e, s in enumerate(seeds):
-        base.reset(seed=int(s))
-        x0[e] = np.asarray(base.sim.x).reshape(U, 13)
-    wps = np.asarray(base._wps)  # (U, W, 3)
-    radii = np.asarray(base._radii)  # (W,)
-    W = wps.shape[1]
-    sim = Simulator(base.world, E, U, base.sim_config)
-    from uav_subsume_env.envs.scenario import episode_streams
+    eng = Engine(sc, len(seeds))
+    eng.reset([int(s) for s in seeds])
+    sim = eng.sim
+    zeros = np.zeros((eng.n, eng.action_dim))
+    n_sub = eng.max_cycles * sc.substeps
+    rec = _ChunkRecorder(spec, eng, sim, seeds, progress)
+    k = 0
 
-    # fresh sequences: the ones the env used have been spawned from by now
-    turb = [episode_streams(np.random.SeedSequence(int(s)))[0] for s in seeds]
-    sim.reset(
-        x0,
-        np.broadcast_to(wps, (E, U, W, 3)),
-        turb,
-        R_sw=np.broadcast_to(radii, (E, U, W)),
-    )
-    R = sim.n_residual_slots
-    residuals = np.zeros((E * U, R, 3)) if R else None
-    n_sub = sc.steps_limit * sc.substeps
-    rec = _ChunkRecorder(spec, base, sim, seeds, progress)
-
-    def add(final: bool = False, boundary: bool = False) -> None:
+    def add() -> None:
+        nonlocal k
+        final, boundary = k == n_sub - 1, (k + 1) % sc.substeps == 0
         alive = rec.add(force=final)
         # like the env, an episode ends at an agent-step boundary
         rec.finish((~alive.any(axis=1) & boundary) | final)
+        k += 1
 
-    add()
-    for k in range(n_sub):
-        sim.substep(residuals=residuals)
-        add(final=k == n_sub - 1, boundary=(k + 1) % sc.substeps == 0)
-        if not rec.running.any():
-            break
-        if tick is not None and k % 500 == 499:
-            tick((k + 1) / n_sub)
+    rec.add()
+    with _SubstepTap(sim, add):
+        while k < n_sub and rec.running.any():
+            eng.step(zeros, reward=False)
+            if tick is not None and k % 500 < sc.substeps:
+                tick(k / n_sub)
     return rec.result()
 
 
@@ -422,7 +410,7 @@ def _run_vector_impl(
         _reset_policy(pol, int(s))
     sim = venv.sim
     agents = tuple(sc.agents)
-    rec = _ChunkRecorder(spec, base, sim, seeds, progress)
+    rec = _ChunkRecorder(spec, venv.engine, sim, seeds, progress)
     rec.add(force=True)
     space = venv.action_space
     A = np.zeros((E * U, int(np.prod(space.shape))), space.dtype)

@@ -1,0 +1,146 @@
+"""The episode engine: E envs in one call equal E PettingZoo envs bit for bit (all
+three action modes), masked resets and per-UAV respawns leave the other envs alone,
+and bad input gets a clear error."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uav_subsume_env.envs import actions as act
+from uav_subsume_env.envs.engine import Engine, StepResult
+from uav_subsume_env.envs.parallel import parallel_env
+
+OV = {"n_uavs": 3, "time_limit": 3.0, "start_jitter": (20.0, 5.0, 0.1)}
+SEEDS = [4, 9, 2]
+
+
+def _actions(mode: str, t: int, n: int) -> np.ndarray:
+    rng = np.random.default_rng(100 + t)
+    if mode == "residual":
+        return rng.uniform(-1.2, 1.2, (n, 3))  # some clipped
+    if mode == "guidance":
+        return rng.uniform(-0.3, 0.3, (n, 7))
+    a = rng.uniform(-0.2, 0.2, (n, 4))
+    a[:, 3] = 0.6
+    return a
+
+
+@pytest.mark.parametrize("mode", ["residual", "guidance", "surfaces"])
+def test_engine_equals_parallel_envs_bitwise(mode):
+    E, U = len(SEEDS), OV["n_uavs"]
+    eng = Engine("city", E, action_mode=mode, **OV)
+    O = eng.reset(SEEDS)
+    envs = [parallel_env("city", action_mode=mode, **OV) for _ in SEEDS]
+    for e, (env, s) in enumerate(zip(envs, SEEDS)):
+        obs, _ = env.reset(seed=s)
+        for u, a in enumerate(env.possible_agents):
+            assert np.array_equal(obs[a], O[e * U + u])
+    for t in range(eng.max_cycles):
+        A = _actions(mode, t, eng.n)
+        r = eng.step(A)
+        assert isinstance(r, StepResult)
+        for e, env in enumerate(envs):
+            if not env.agents:
+                continue
+            live = list(env.agents)
+            obs, rew, term, trunc, info = env.step(
+                {a: A[e * U + env.possible_agents.index(a)] for a in live}
+            )
+            for a in live:
+                k = e * U + env.possible_agents.index(a)
+                assert np.array_equal(obs[a], r.observations[k])
+                assert rew[a] == r.rewards[k]
+                assert term[a] == r.terminated[k] and trunc[a] == r.truncated[k]
+                assert info[a]["clipped"] == r.clipped[k]
+                assert info[a]["events"]["crashed"] == r.events.crashed[k]
+                assert list(info[a]["activity"].values()) == r.activity[k].tolist()
+        if not any(env.agents for env in envs):
+            break
+    assert np.array_equal(eng.sim.x, np.concatenate([env.sim.x for env in envs]))
+    assert eng.env_done().all()
+
+
+def test_masked_reset_and_respawn_leave_the_others_alone():
+    E, U = 3, OV["n_uavs"]
+    a, b = Engine("city", E, **OV), Engine("city", E, **OV)
+    a.reset(SEEDS)
+    b.reset(SEEDS)
+    z = np.zeros((a.n, a.action_dim))
+    for _ in range(5):
+        a.step(z)
+        b.step(z)
+    mask = np.array([False, True, False])
+    a.reset([None, 7, None], env_mask=mask)
+    assert a.steps.tolist() == [5, 0, 5]
+    for _ in range(3):
+        a.step(z)
+        b.step(z)
+    keep = np.repeat(~mask, U)
+    assert np.array_equal(a.sim.x[keep], b.sim.x[keep])
+    # env 1 now flies seed 7's episode from its start
+    c = Engine("city", 1, **OV)
+    c.reset([7])
+    for _ in range(3):
+        c.step(np.zeros((U, 1 * c.action_dim)))
+    assert np.array_equal(a.sim.x[U : 2 * U], c.sim.x)
+    # respawn uav 2 of env 0: only that aircraft changes
+    before = np.array(b.sim.x)
+    um = np.zeros((E, U), bool)
+    um[0, 2] = True
+    b.respawn(um)
+    changed = np.any(b.sim.x != before, axis=1)
+    assert changed.tolist() == um.reshape(-1).tolist()
+    assert b.sim.t[0] > 0.0  # the env's clock runs on
+
+
+def test_bad_input_is_named():
+    eng = Engine("paper", 2)
+    with pytest.raises(RuntimeError, match="before reset"):
+        eng.step(np.zeros((eng.n, eng.action_dim)))
+    with pytest.raises(ValueError, match="first reset"):
+        eng.reset(env_mask=np.array([True, False]))
+    with pytest.raises(ValueError, match="2 entries"):
+        eng.reset([1, 2, 3])
+    with pytest.raises(ValueError, match="seed must be"):
+        eng.reset([1, -4])
+    eng.reset(0)
+    with pytest.raises(ValueError, match="env_mask"):
+        eng.reset(env_mask=np.ones(3, bool))
+    with pytest.raises(ValueError, match=r"shape \(3,\).*expected \(14, 3\)"):
+        eng.step(np.zeros(3))
+    bad = np.zeros((eng.n, eng.action_dim))
+    bad[8, 1] = np.nan
+    with pytest.raises(ValueError, match=r"slot 8 \(env 1, uav_1\)"):
+        eng.step(bad)
+    with pytest.raises(ValueError, match="uav_mask"):
+        eng.respawn(np.ones(5, bool))
+    with pytest.raises(ValueError, match="n_envs"):
+        Engine("paper", 0)
+    with pytest.raises(ValueError, match="max_cycles"):
+        eng.max_cycles = 0
+
+
+def test_action_bounds_and_decode():
+    lo, hi = act.action_bounds("residual", 2, True, 0.5)
+    assert lo.tolist() == [-1.0] * 7 and hi.tolist() == [1.0] * 7
+    lo, hi = act.action_bounds("surfaces", 1, False, 0.5)
+    assert lo.tolist() == [-0.5, -0.5, -0.5, 0.0] and hi.tolist() == [0.5] * 3 + [1.0]
+    with pytest.raises(ValueError, match="action_mode"):
+        act.action_bounds("joystick", 1, False, 0.5)
+    eng = Engine("paper", 1)
+    A = np.full((7, 3), 0.5)
+    cmd = act.decode(eng.scenario, A, eng.sim.q_nw, 1, 0.5, None)
+    np.testing.assert_array_equal(
+        cmd.run_kwargs["residuals"],
+        np.full((7, 1, 3), 0.5 * eng.scenario.residual_max_angle),
+    )
+    np.testing.assert_array_equal(cmd.effort, np.full(7, 0.75))
+
+
+def test_scenario_airframe_is_flown():
+    env = parallel_env("paper", airframe="aerosonde_mavsim")
+    assert env.sim_config.airframe.name == "aerosonde_mavsim"
+    assert env.sim.autopilot.params.af.mass == env.sim_config.airframe.mass
+    with pytest.raises(ValueError, match="Scenario.airframe 'glider' is unknown"):
+        parallel_env("paper", airframe="glider")
