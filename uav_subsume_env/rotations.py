@@ -377,7 +377,6 @@ def quat_from_euler_k(euler, out):
     out[3] = spsi * cth * cphi - cpsi * sth * sphi
 
 
-
 # --------------------------------------------------------------------------- loops
 # The batched public API: validate and broadcast in Python, then one compiled loop
 # over the kernels above on flat (N, 3|4) rows.

@@ -60,7 +60,7 @@ class StepEvents(NamedTuple):
 class StepResult(NamedTuple):
     """One agent step of every env; (n, ...) rows env-major."""
 
-    observations: NDArray  # (n, D) after the step; finished UAVs frozen, not zeroed
+    observations: NDArray | None  # (n, D) after the step; finished UAVs frozen
     rewards: FloatArray | None  # (n,) 0 for UAVs not live at the step start
     terminated: BoolArray  # (n,) crashed or arrived in this step
     truncated: BoolArray  # (n,) live, not terminated, and its env hit the limit
@@ -320,7 +320,9 @@ class Engine:
             )
         return A
 
-    def step(self, actions: Any, *, reward: bool = True) -> StepResult:
+    def step(
+        self, actions: Any, *, reward: bool = True, observe: bool = True
+    ) -> StepResult:
         """One agent step of every env (``substeps`` physics substeps, the action
         held); rows of UAVs that are not flying are ignored.
 
@@ -329,6 +331,7 @@ class Engine:
                 values outside the bounds are clipped and counted.
             reward: False skips the clearance-margin integral (evaluation runs):
                 ``rewards`` and ``reward_terms`` of the result are then None.
+            observe: False skips the observations (``observations`` is then None).
         """
         if not self._was_reset:
             raise RuntimeError("step() called before reset()")
@@ -364,8 +367,8 @@ class Engine:
             np.array(sim.collision_kind),
         )  # fmt: skip
         return StepResult(
-            self.observe(), rew, terminated, truncated, events, self.activity(), terms,
-            clipped, live0,
+            self.observe() if observe else None, rew, terminated, truncated, events,
+            self.activity(), terms, clipped, live0,
         )  # fmt: skip
 
     def env_done(self) -> BoolArray:

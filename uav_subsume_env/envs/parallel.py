@@ -326,12 +326,16 @@ class UavSubsumeParallelEnv(ParallelEnv):
                 raise ValueError(
                     f"{agent}: action has shape {arr.shape}, expected ({adim},)"
                 )
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"{agent}: non-finite value in action {arr.tolist()}")
             A[i] = arr
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing action for live agent(s) {missing}")
+        bad = np.flatnonzero(~np.isfinite(A).all(axis=1))
+        if bad.size:  # one check for all agents (the step's hot path)
+            agent = self.possible_agents[int(bad[0])]
+            raise ValueError(
+                f"{agent}: non-finite value in action {A[bad[0]].tolist()}"
+            )
         return A
 
     def step(self, actions: dict[str, Any]):

@@ -370,7 +370,7 @@ def _run_batched_impl(
     rec.add()
     with _SubstepTap(sim, add):
         while k < n_sub and rec.running.any():
-            eng.step(zeros, reward=False)
+            eng.step(zeros, reward=False, observe=False)
             if tick is not None and k % 500 < sc.substeps:
                 tick(k / n_sub)
     return rec.result()
