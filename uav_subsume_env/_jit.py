@@ -22,26 +22,63 @@ the work of a small kernel; inlined into its entry kernel it costs nothing, for 
 few seconds more compile of that kernel. Never on the rotations or on an entry
 kernel that the driver calls (the compile time would explode again).
 
+LLVM optimisation level 1 (``_Opt1Compiler``, unless ``NUMBA_OPT`` is set): the kernels
+are scalar code that LLVM's -O3 extras (vectorisers, more inlining) do not speed up.
+Measured in one session, the two levels side by side: cold first step 76 s at -O1 vs
+85 s at -O3 (run concurrently, one core each); the paper closed loop 1 x 7 UAVs, best
+of 5 one-second runs, 3,197 vs 3,092 aircraft-s/s (within this machine's noise). Only
+this project's kernels are affected: the level is set while one of them compiles and
+restored after (Numba's machine-code generator keeps the process's level).
+
 With ``NUMBA_DISABLE_JIT=1`` the same source runs as plain Python.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from numba import njit
+from numba.core import config
+from numba.core.compiler import Compiler
 
 F = TypeVar("F", bound=Callable)
+
+#: LLVM optimisation level of the project's kernels (NUMBA_OPT, if set, wins)
+OPT_LEVEL = 1
+
+
+class _Opt1Compiler(Compiler):
+    """Numba's default pipeline, run at LLVM -O:data:`OPT_LEVEL` (see the module
+    docstring); Numba reads ``config.OPT`` when it builds each pass manager, all
+    inside this call (the global compiler lock holds other compilations off)."""
+
+    def _compile_core(self) -> Any:
+        if "NUMBA_OPT" in os.environ:
+            return super()._compile_core()
+        old = config.OPT
+        config.OPT = type(old)(OPT_LEVEL)
+        try:
+            return super()._compile_core()
+        finally:
+            config.OPT = old
+
+
+_FLAGS = dict(
+    cache=True,
+    error_model="numpy",
+    _nrt=False,
+    nogil=True,
+    pipeline_class=_Opt1Compiler,
+)
 
 
 def kernel(fn: F) -> F:
     """Compile ``fn`` with the project's flags (see the module docstring)."""
-    return njit(cache=True, error_model="numpy", _nrt=False, nogil=True)(fn)
+    return njit(**_FLAGS)(fn)
 
 
 def kernel_inline(fn: F) -> F:
     """:func:`kernel`, inlined into its callers at the Numba IR level (see above)."""
-    return njit(
-        cache=True, error_model="numpy", _nrt=False, nogil=True, inline="always"
-    )(fn)
+    return njit(**_FLAGS, inline="always")(fn)
