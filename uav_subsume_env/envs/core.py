@@ -77,6 +77,7 @@ from uav_subsume_env.dynamics.wind import (
     dryden_update_k,
     dryden_wind_out_k,
 )
+from uav_subsume_env.envs import _compile_ahead
 from uav_subsume_env.guidance.governor import (
     Reference,
     ReferenceGovernor,
@@ -773,6 +774,7 @@ class Simulator:
         #: every property describes the substep just done when it is called
         self.substep_hook: Any = None
         self._entry: Any = None  # see _driver
+        _compile_ahead.start(self)  # cold cache: the guidance compiles alongside
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
@@ -1268,6 +1270,7 @@ class Simulator:
         if over is None:  # NUMBA_DISABLE_JIT=1: plain Python
             return _run_envs
         key = tuple(_run_envs.typeof_pyval(a) for a in (0, 1, *args))
+        _compile_ahead.wait()  # its kernels then load from the cache
         _run_envs.compile(key)  # or load it from the cache; no-op when compiled
         self._entry = over[key].entry_point
         return self._entry
