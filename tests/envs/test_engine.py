@@ -144,3 +144,37 @@ def test_scenario_airframe_is_flown():
     assert env.sim.autopilot.params.af.mass == env.sim_config.airframe.mass
     with pytest.raises(ValueError, match="Scenario.airframe 'glider' is unknown"):
         parallel_env("paper", airframe="glider")
+
+
+def _neighbours_reference(p, v, alive, E, M):
+    """Independent numpy statement of the neighbour slots (argsort, stable)."""
+    from uav_subsume_env.envs.observation import S_REL, S_VEL
+
+    n = p.shape[0]
+    U = n // E
+    rel, mask = np.zeros((n, M, 6)), np.zeros((n, M), bool)
+    m = min(M, U - 1)
+    for i in range(n):
+        e0 = (i // U) * U
+        js = [j for j in range(e0, e0 + U) if j != i and alive[j]]
+        d2 = [float(np.sum((p[j] - p[i]) ** 2)) for j in js]
+        for k, t in enumerate(np.argsort(d2, kind="stable")[:m]):
+            j = js[t]
+            rel[i, k] = np.concatenate([(p[j] - p[i]) * S_REL, (v[j] - v[i]) * S_VEL])
+            mask[i, k] = True
+    return rel, mask
+
+
+@pytest.mark.parametrize("E,U,M", [(3, 7, 4), (2, 3, 4), (1, 1, 4), (4, 5, 2)])
+def test_neighbours_match_a_sorted_reference(E, U, M):
+    from uav_subsume_env.envs.observation import neighbours
+
+    rng = np.random.default_rng(E * 100 + U)
+    n = E * U
+    p = rng.integers(-3, 4, (n, 3)).astype(float) * 10.0  # many equal distances
+    v = rng.normal(size=(n, 3))
+    alive = rng.random(n) > 0.25
+    rel, mask = neighbours(p, v, alive, E, M)
+    ref_rel, ref_mask = _neighbours_reference(p, v, alive, E, M)
+    assert np.array_equal(mask, ref_mask)
+    assert np.array_equal(rel, ref_rel)

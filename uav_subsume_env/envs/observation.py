@@ -27,6 +27,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from uav_subsume_env._jit import kernel
+
 __all__ = [
     "ObsField",
     "ObservationLayout",
@@ -312,25 +314,48 @@ def neighbours(
     mask = np.zeros((n, M), bool)
     if M == 0 or U < 2:
         return rel, mask
-    P = p_n.reshape(n_envs, U, 3)
-    V = v_n.reshape(n_envs, U, 3)
-    A = alive.reshape(n_envs, U)
-    dP = P[:, None, :, :] - P[:, :, None, :]  # (E, i, j, 3) = p_j - p_i
-    dV = V[:, None, :, :] - V[:, :, None, :]
-    d2 = np.sum(dP * dP, axis=-1)
-    ok = A[:, None, :] & ~np.eye(U, dtype=bool)[None]
-    d2 = np.where(ok, d2, np.inf)
     m = min(M, U - 1)
-    order = np.argsort(d2, axis=-1, kind="stable")[..., :m]  # (E, U, m)
-    take = np.take_along_axis
-    dPs = take(dP, order[..., None], axis=2)
-    dVs = take(dV, order[..., None], axis=2)
-    ms = np.isfinite(take(d2, order, axis=2))
-    r = np.concatenate([dPs * S_REL, dVs * S_VEL], axis=-1)
-    r = np.where(ms[..., None], r, 0.0)
-    rel[:, :m] = r.reshape(n, m, 6)
-    mask[:, :m] = ms.reshape(n, m)
+    order = np.empty((n, m), np.int64)
+    dist = np.empty((n, m))
+    _neighbours_k(
+        np.ascontiguousarray(p_n, np.float64), np.ascontiguousarray(v_n, np.float64),
+        np.ascontiguousarray(alive, np.bool_), U, m, order, dist, rel, mask,
+    )  # fmt: skip
     return rel, mask
+
+
+@kernel
+def _neighbours_k(p_n, v_n, alive, U, m, order, dist, rel, mask):
+    """Per aircraft i: the m nearest other live UAVs j of its env (sorted by squared
+    distance, ties by j), ``rel[i, k] = [(p_j - p_i) S_REL, (v_j - v_i) S_VEL]``;
+    order, dist (n, m) scratch; rel, mask zeroed by the caller."""
+    for i in range(p_n.shape[0]):
+        e0 = (i // U) * U
+        cnt = 0
+        for jj in range(U):
+            j = e0 + jj
+            if j == i or not alive[j]:
+                continue
+            dx = p_n[j, 0] - p_n[i, 0]
+            dy = p_n[j, 1] - p_n[i, 1]
+            dz = p_n[j, 2] - p_n[i, 2]
+            d = dx * dx + dy * dy + dz * dz
+            k = cnt if cnt < m else m
+            while k > 0 and d < dist[i, k - 1]:  # stable: equal d keeps lower j first
+                if k < m:
+                    order[i, k] = order[i, k - 1]
+                    dist[i, k] = dist[i, k - 1]
+                k -= 1
+            if k < m:
+                order[i, k] = j
+                dist[i, k] = d
+                cnt = min(cnt + 1, m)
+        for k in range(cnt):
+            j = order[i, k]
+            for a in range(3):
+                rel[i, k, a] = (p_n[j, a] - p_n[i, a]) * S_REL
+                rel[i, k, 3 + a] = (v_n[j, a] - v_n[i, a]) * S_VEL
+            mask[i, k] = True
 
 
 def sim_sources(
