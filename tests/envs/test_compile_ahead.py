@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import os
 import pickle
+import subprocess
+import sys
 
 import numpy as np
 
@@ -31,17 +33,49 @@ def _sim() -> Simulator:
     return sim
 
 
-def test_child_entry_runs_the_driver_calls(tmp_path):
-    sim = _sim()
-    path = tmp_path / "sim.pkl"
-    path.write_bytes(pickle.dumps(sim))
-    ca._compile(str(path))  # in this process: every call must type and run
-    assert not path.exists()
-    from uav_subsume_env.guidance.subsumption import guidance_step_k
+_SIGNATURES = """
+import sys
+sys.path.insert(0, {tests!r})
+from test_compile_ahead import _sim
+from uav_subsume_env.envs import _compile_ahead as ca
+sim = _sim()  # cold cache, compile-ahead off: the driver compiles every kernel here
+for k, sig in ca.signatures(sim):
+    print(k.py_func.__name__, len(k.signatures), sig in k.signatures)
+"""
 
-    # the child's call compiled no new signature: the driver's was already there
-    sigs = [tuple(str(t) for t in s) for s in guidance_step_k.signatures]
-    assert len(sigs) == len(set(sigs))
+
+def test_child_signatures_are_the_driver_signatures(tmp_path):
+    """On a cold cache with compile-ahead off the driver compiles its kernels in
+    this process, once each; the child's signatures are exactly those (read-only
+    flags included), so in a cold process the driver loads what the child wrote."""
+    env = dict(
+        os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"),
+        UAV_SUBSUME_COMPILE_AHEAD="0",
+    )  # fmt: skip
+    code = _SIGNATURES.format(tests=os.path.dirname(__file__))
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True,
+        check=True,
+    ).stdout.split("\n")  # fmt: skip
+    rows = [r.split() for r in out if r.strip()]
+    assert [r[0] for r in rows] == [
+        "guidance_step_k", "governor_step_k", "autopilot_step_k", "rk4_steps_k",
+        "collisions_k",
+    ]  # fmt: skip
+    assert all(r[1:] == ["1", "True"] for r in rows), rows
+
+
+def test_child_entry_compiles_the_jobs_and_removes_its_file(tmp_path):
+    sim = _sim()
+    jobs = [
+        (k.py_func.__module__, k.py_func.__name__, s) for k, s in ca.signatures(sim)
+    ]
+    path = tmp_path / "jobs.pkl"
+    path.write_bytes(pickle.dumps(jobs))  # Numba types pickle
+    ca._compile(str(path))
+    assert not path.exists()
+    for k, sig in ca.signatures(sim):
+        assert sig in k.signatures
 
 
 def test_started_only_when_needed(monkeypatch):

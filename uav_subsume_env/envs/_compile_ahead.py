@@ -6,10 +6,11 @@ kernels (about half of that) do not depend on anything the first ``reset``
 compiles, so when the guidance's cache is empty the first
 :class:`~uav_subsume_env.envs.core.Simulator` starts
 ``python -m uav_subsume_env.envs._compile_ahead FILE``: a child process that compiles
-them, with the very argument types of the driver, into the same on-disk cache while
-this process compiles the reset's kernels; the driver then loads them from the cache
-(:func:`wait` before compiling the driver). Results are the same either way (the
-same compiled code), only sooner.
+them for the driver's argument types (:func:`signatures`: Numba types of the very
+arrays the driver passes, read-only flags included, pickled to FILE) into the same
+on-disk cache while this process compiles the reset's kernels; the driver then loads
+them from the cache (:func:`wait` before compiling the driver). Results are the same
+either way (the same compiled code), only sooner.
 
 Off with ``UAV_SUBSUME_COMPILE_AHEAD=0``, with ``NUMBA_DISABLE_JIT=1``, on one core,
 and whenever the guidance kernel is already cached or compiled in this process.
@@ -24,7 +25,7 @@ import sys
 import tempfile
 from typing import Any
 
-__all__ = ["start", "wait"]
+__all__ = ["signatures", "start", "wait"]
 
 _CHILD: subprocess.Popen | None = None
 
@@ -41,8 +42,47 @@ def _cached(dispatcher: Any) -> bool:
     return os.path.exists(index)
 
 
+def signatures(sim: Any) -> list[tuple[Any, tuple]]:
+    """(kernel, Numba argument types) of the driver's guidance, governor, autopilot,
+    RK4 and collision calls in guidance mode, for ``sim``'s arrays (the expressions
+    of ``core._run_envs``; a mismatch only costs the child's work)."""
+    from uav_subsume_env.dynamics.autopilot import autopilot_step_k
+    from uav_subsume_env.dynamics.fixedwing import rk4_steps_k
+    from uav_subsume_env.guidance.governor import governor_step_k
+    from uav_subsume_env.guidance.subsumption import guidance_step_k
+    from uav_subsume_env.world.urban import collisions_k
+
+    g, gv, ap, cp = sim.guidance, sim.governor, sim.autopilot, sim._cp
+    st, sens, gout, ref, dt = sim._st, sim._sens, sim._gout, sim._ref, cp.dt
+    i, sl = 0, slice(0, 2)  # two rows: x[sl, 0:3] is strided, as in the driver
+    calls = [
+        (guidance_step_k, (
+            g.params, g.codes, g.slots, sens, i, i, dt, g.kstate, st.zero_res,
+            st.Vd_base, gout,
+        )),
+        (governor_step_k, (
+            gv.params, gv.kstate, i, i, dt, sens.Va, sens.x_w_n, gout.q_nd,
+            gout.w_nd_d, gout.w_nd_d_dot, ref,
+        )),
+        (autopilot_step_k, (
+            ap.params, ap.state, i, i, st.x, st.wind_n, ref.q_nr, ref.w_nr_r,
+            ref.w_nr_r_dot, gout.Vd, st.zero1, dt, st.delta_cmd,
+        )),
+        (rk4_steps_k, (
+            sim._af, i, i, st.live, st.x_prev, st.delta_cmd, st.wind_n, st.zero3, dt,
+            st.rk4_work, st.x,
+        )),
+        (collisions_k, (
+            sim.world.arrays, st.x_prev[sl, 0:3], st.x[sl, 0:3], st.live[sl], cp.dmin,
+            cp.uav_collisions, st.col_kind[sl], st.col_other[sl], st.col_t[sl],
+            st.col_p[sl],
+        )),
+    ]  # fmt: skip
+    return [(k, tuple(k.typeof_pyval(a) for a in args)) for k, args in calls]
+
+
 def start(sim: Any) -> None:
-    """Start the child compiling the guidance of ``sim``'s type, if worth it."""
+    """Start the child compiling the driver's kernels for ``sim``, if worth it."""
     global _CHILD
     from uav_subsume_env.guidance.subsumption import guidance_step_k
 
@@ -52,9 +92,12 @@ def start(sim: Any) -> None:
         return
     if _cached(guidance_step_k):
         return
+    jobs = [
+        (k.py_func.__module__, k.py_func.__name__, sig) for k, sig in signatures(sim)
+    ]
     fd, path = tempfile.mkstemp(prefix="uav_subsume_compile_", suffix=".pkl")
     with os.fdopen(fd, "wb") as f:
-        pickle.dump(sim, f)
+        pickle.dump(jobs, f)
     _CHILD = subprocess.Popen(
         [sys.executable, "-m", "uav_subsume_env.envs._compile_ahead", path],
         stdout=subprocess.DEVNULL,
@@ -75,45 +118,14 @@ def wait(timeout: float = 600.0) -> None:
 
 
 def _compile(path: str) -> None:
-    """The child: the driver's guidance, governor, autopilot, RK4 and collision
-    calls (guidance mode) on an empty range of aircraft, which compiles them for
-    exactly its argument types."""
-    from uav_subsume_env.dynamics.autopilot import autopilot_step_k
-    from uav_subsume_env.dynamics.fixedwing import rk4_steps_k
-    from uav_subsume_env.guidance.governor import governor_step_k
-    from uav_subsume_env.guidance.subsumption import guidance_step_k
-    from uav_subsume_env.world.urban import collisions_k
+    """The child: compile each (module, kernel, signature) of the pickled jobs."""
+    import importlib
 
     with open(path, "rb") as f:
-        sim = pickle.load(f)
+        jobs = pickle.load(f)
     os.unlink(path)
-    g, gv, st, sens, gout = sim.guidance, sim.governor, sim._st, sim._sens, sim._gout
-    dt = sim._cp.dt
-    guidance_step_k(
-        g.params, g.codes, g.slots, sens, 0, 0, dt, g.kstate, st.zero_res, st.Vd_base,
-        gout,
-    )  # fmt: skip
-    ref, ap, cp = sim._ref, sim.autopilot, sim._cp
-    governor_step_k(
-        gv.params, gv.kstate, 0, 0, dt, sens.Va, sens.x_w_n, gout.q_nd, gout.w_nd_d,
-        gout.w_nd_d_dot, ref,
-    )  # fmt: skip
-    autopilot_step_k(
-        ap.params, ap.state, 0, 0, st.x, st.wind_n, ref.q_nr, ref.w_nr_r,
-        ref.w_nr_r_dot, sim._gout.Vd, st.zero1, dt, st.delta_cmd,
-    )  # fmt: skip
-    rk4_steps_k(
-        sim._af, 0, 0, st.live, st.x_prev, st.delta_cmd, st.wind_n, st.zero3, dt,
-        st.rk4_work, st.x,
-    )  # fmt: skip
-    if sim.n >= 2:  # two rows: x[sl, 0:3] is then strided, as in the driver
-        sl = slice(0, 2)
-        st.live[sl] = False  # no aircraft flies: nothing is swept
-        collisions_k(
-            sim.world.arrays, st.x_prev[sl, 0:3], st.x[sl, 0:3], st.live[sl],
-            cp.dmin, cp.uav_collisions, st.col_kind[sl], st.col_other[sl],
-            st.col_t[sl], st.col_p[sl],
-        )  # fmt: skip
+    for module, name, sig in jobs:
+        getattr(importlib.import_module(module), name).compile(sig)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
+from gymnasium import spaces
 from numpy.typing import NDArray
 
 from . import actions as _actions
@@ -42,7 +43,15 @@ from .observation import (
 )
 from .scenario import Scenario, episode_streams, make_scenario
 
-__all__ = ["Engine", "StepEvents", "StepResult", "CRASH_NAMES", "REWARD_TERMS"]
+__all__ = [
+    "Engine",
+    "StepEvents",
+    "StepResult",
+    "CRASH_NAMES",
+    "REWARD_TERMS",
+    "check_seed",
+    "engine_view",
+]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -71,7 +80,16 @@ class StepResult(NamedTuple):
     live: BoolArray  # (n,) flying at the step start
 
 
-def _check_seed(seed: Any) -> int:
+def _outward_f32(a: FloatArray, up: bool) -> NDArray[np.float32]:
+    """float32 bounds that contain the float64 ones."""
+    f = a.astype(np.float32)
+    lim = np.float32(np.inf if up else -np.inf)
+    bad = (f.astype(np.float64) < a) if up else (f.astype(np.float64) > a)
+    return np.where(bad, np.nextafter(f, lim), f).astype(np.float32)
+
+
+def check_seed(seed: Any) -> int:
+    """``seed`` as an int, or a ValueError naming it (an integer >= 0 is asked)."""
     try:
         ok = not isinstance(seed, bool) and int(seed) == seed and seed >= 0
     except (TypeError, ValueError):
@@ -79,6 +97,11 @@ def _check_seed(seed: Any) -> int:
     if not ok:
         raise ValueError(f"seed must be an integer >= 0 or None, got {seed!r}")
     return int(seed)
+
+
+def engine_view(name: str, doc: str) -> property:
+    """A read-only attribute of a front-end that is its engine's ``name``."""
+    return property(lambda self: getattr(self.engine, name), doc=doc)
 
 
 class Engine:
@@ -93,6 +116,7 @@ class Engine:
         scenario, n_envs (E), n_uavs (U), n (E U), world, sim_config, sim (the
         :class:`~.core.Simulator`; read-only use), layout (observation layout),
         layers, residual_slots, action_low / action_high ((A,) float64 bounds),
+        action_box / observation_box (one UAV's gymnasium Boxes),
         starts_n ((U, 3) nominal starts [m]), start_headings ((U,) [rad]),
         trim_state (``trim_state(p_n, heading, wind_n=...)``: trimmed states),
         waypoints ((U, W, 3) NED [m]), switch_radii ((W,) [m]), plan ((U, W, 4) the
@@ -118,8 +142,7 @@ class Engine:
         self.residual_slots = sc.residual_slots
         self.sim = Simulator(self.world, E, U, self.sim_config)
         self.starts_n, self.start_headings = sc.nominal_starts(self.world)
-        self._p0, self._hd0 = self.starts_n, self.start_headings
-        self.waypoints = sc.waypoint_lists(self.world, self._p0)  # (U, W, 3)
+        self.waypoints = sc.waypoint_lists(self.world, self.starts_n)  # (U, W, 3)
         W = self.waypoints.shape[1]
         self.switch_radii = sc.switch_radii(W)
         self.plan = np.concatenate(
@@ -142,6 +165,16 @@ class Engine:
             self.airframe.delta_max,
         )  # fmt: skip
         self.action_dim = int(self.action_low.shape[0])
+        #: one UAV's action Box (float32 bounds containing the float64 ones) and
+        #: observation Box, shared by every front-end
+        self.action_box = spaces.Box(
+            _outward_f32(self.action_low, False),
+            _outward_f32(self.action_high, True),
+            dtype=np.float32,
+        )
+        self.observation_box = spaces.Box(
+            -np.inf, np.inf, shape=(self.layout.size,), dtype=self.obs_dtype
+        )
         self._weights = reward_weights(sc.rewards)
         rw = sc.rewards
         self._margins = (rw.clearance_margin, rw.agl_margin, rw.separation_margin)
@@ -180,7 +213,7 @@ class Engine:
             turb_ss, jitter_ss = episode_streams(self._seed_seqs[e])
             turb.append(turb_ss)
             rng = np.random.default_rng(jitter_ss)
-            p[k], hd[k] = sc.jittered_starts(self._p0, self._hd0, rng)
+            p[k], hd[k] = sc.jittered_starts(self.starts_n, self.start_headings, rng)
         xs = self.trim_state(
             p.reshape(-1, 3), hd.reshape(-1), wind_n=np.asarray(sc.mean_wind_n)
         )
@@ -192,13 +225,13 @@ class Engine:
         if seeds is None:
             return [None] * E
         if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
-            return [_check_seed(seeds) + e for e in range(E)]
+            return [check_seed(seeds) + e for e in range(E)]
         seeds = list(seeds)
         if len(seeds) != E:
             raise ValueError(
                 f"seeds must have {E} entries (one per env), got {len(seeds)}"
             )
-        return [None if s is None else _check_seed(s) for s in seeds]
+        return [None if s is None else check_seed(s) for s in seeds]
 
     def _env_mask(self, env_mask: Any) -> BoolArray:
         if env_mask is None:

@@ -15,21 +15,13 @@ from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
 from .core import CRASH_NAMES
-from .engine import Engine
+from .engine import Engine, engine_view
 from .observation import REWARD_TERMS
 from .scenario import Scenario
 
 __all__ = ["UavSubsumeParallelEnv", "parallel_env", "raw_env", "env"]
 
 FloatArray = NDArray[np.float64]
-
-
-def _outward_f32(a: FloatArray, up: bool) -> NDArray[np.float32]:
-    """float32 bounds that contain the float64 ones."""
-    f = a.astype(np.float32)
-    lim = np.float32(np.inf if up else -np.inf)
-    bad = (f.astype(np.float64) < a) if up else (f.astype(np.float64) > a)
-    return np.where(bad, np.nextafter(f, lim), f).astype(np.float32)
 
 
 class UavSubsumeParallelEnv(ParallelEnv):
@@ -198,30 +190,28 @@ class UavSubsumeParallelEnv(ParallelEnv):
         self.render_mode = render_mode
         #: the episode engine (E = 1) this env is a view of
         self.engine = eng = Engine(scenario, 1, **overrides)
-        self.scenario = sc = eng.scenario
-        self.world, self.sim, self.sim_config = eng.world, eng.sim, eng.sim_config
-        self.airframe, self.layers = eng.airframe, eng.layers
-        self.residual_slots, self.layout = eng.residual_slots, eng.layout
+        sc = eng.scenario
         self.possible_agents = list(sc.agents)
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
-        self._obs_dtype = eng.obs_dtype
-        lo, hi = eng.action_low, eng.action_high
-        self._act_box = spaces.Box(
-            _outward_f32(lo, False), _outward_f32(hi, True), dtype=np.float32
-        )
-        self._obs_box = spaces.Box(
-            -np.inf, np.inf, shape=(self.layout.size,), dtype=self._obs_dtype
-        )
         self._state_fields = 3 + 3 + 6 + 3 + 3 + 1
         self.state_space = spaces.Box(
             -np.inf,
             np.inf,
             shape=(sc.n_uavs * self._state_fields + 1,),
-            dtype=self._obs_dtype,
+            dtype=eng.obs_dtype,
         )
         self._was_reset = False
         self._fig = None
+
+    scenario = engine_view("scenario", "The resolved :class:`Scenario`.")
+    world = engine_view("world", "The :class:`UrbanMap` flown through.")
+    sim = engine_view("sim", "The engine's :class:`Simulator` (read-only use).")
+    sim_config = engine_view("sim_config", "The :class:`SimConfig` flown.")
+    airframe = engine_view("airframe", "The :class:`Airframe` flown.")
+    layers = engine_view("layers", "Guidance layer order, residual slots included.")
+    residual_slots = engine_view("residual_slots", "Names of the residual slots.")
+    layout = engine_view("layout", "The observation layout (named slices).")
 
     # pickling: rebuild from the constructor arguments, then restore the state
     def __getstate__(self) -> dict[str, Any]:
@@ -232,7 +222,6 @@ class UavSubsumeParallelEnv(ParallelEnv):
         self.__init__(scenario, render_mode, **overrides)
         if state["dyn"] is not None:
             self.__dict__.update(state["dyn"])
-            self.sim = self.engine.sim
 
     def _dynamic_state(self) -> dict[str, Any] | None:
         if not getattr(self, "_was_reset", False):
@@ -246,12 +235,12 @@ class UavSubsumeParallelEnv(ParallelEnv):
     def observation_space(self, agent: str) -> spaces.Box:
         """The observation Box of ``agent`` (built once: the same object every call)."""
         self._check_agent(agent)
-        return self._obs_box
+        return self.engine.observation_box
 
     def action_space(self, agent: str) -> spaces.Box:
         """The action Box of ``agent`` (built once: the same object every call)."""
         self._check_agent(agent)
-        return self._act_box
+        return self.engine.action_box
 
     def _check_agent(self, agent: Any) -> int:
         try:
@@ -330,13 +319,7 @@ class UavSubsumeParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing action for live agent(s) {missing}")
-        bad = np.flatnonzero(~np.isfinite(A).all(axis=1))
-        if bad.size:  # one check for all agents (the step's hot path)
-            agent = self.possible_agents[int(bad[0])]
-            raise ValueError(
-                f"{agent}: non-finite value in action {A[bad[0]].tolist()}"
-            )
-        return A
+        return A  # finiteness: Engine.check_actions (its message names the uav)
 
     def step(self, actions: dict[str, Any]):
         """One agent step (``substeps`` physics substeps with the action held).
@@ -415,7 +398,7 @@ class UavSubsumeParallelEnv(ParallelEnv):
             axis=1,
         )
         s = np.concatenate([per.ravel(), [float(sim.t[0]) / sc.time_limit]])
-        return s.astype(self._obs_dtype)
+        return s.astype(self.engine.obs_dtype)
 
     # ------------------------------------------------------------------ render
     def render(self) -> NDArray[np.uint8] | None:

@@ -63,7 +63,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 from .core import CRASH_NAMES
-from .engine import Engine, _check_seed
+from .engine import Engine, check_seed, engine_view
 from .scenario import Scenario
 
 __all__ = ["UavSubsumeVecEnv", "make_vec_env"]
@@ -99,10 +99,6 @@ class UavSubsumeVecEnv(VecEnv):
         respawn: bool = False,
         **overrides: Any,
     ) -> None:
-        from gymnasium import spaces
-
-        from .parallel import _outward_f32
-
         #: the episode engine (E = M) this VecEnv is a view of
         self.engine = eng = Engine(scenario, n_envs, **overrides)
         sc = eng.scenario
@@ -112,29 +108,15 @@ class UavSubsumeVecEnv(VecEnv):
                 f"{sc.action_mode!r}"
             )
         self._init_args = (scenario, int(n_envs), seed, bool(respawn), dict(overrides))
-        self.scenario = sc
         self.n_envs = M = eng.n_envs
         self.n_uavs = U = eng.n_uavs
-        self.world, self.layout, self.layers = eng.world, eng.layout, eng.layers
-        self.residual_slots, self.sim_config = eng.residual_slots, eng.sim_config
-        self.sim = eng.sim
         self.respawn = bool(respawn)
         self.render_mode = None
-        self._obs_dtype = eng.obs_dtype
-        lo, hi = eng.action_low, eng.action_high
-        act_space = spaces.Box(
-            _outward_f32(lo, False), _outward_f32(hi, True), dtype=np.float32
-        )
-        obs_space = spaces.Box(
-            -np.inf, np.inf, shape=(self.layout.size,), dtype=self._obs_dtype
-        )
-        super().__init__(M * U, obs_space, act_space)
+        super().__init__(M * U, eng.observation_box, eng.action_box)
         N = self.num_envs
         self._pending_seeds: list[int | None] = (
-            [None] * M if seed is None else [int(seed) + e for e in range(M)]
+            [None] * M if seed is None else [check_seed(seed) + e for e in range(M)]
         )
-        if seed is not None:
-            _check_seed(seed)
         self._actions: NDArray | None = None
         self._ep_ret = np.zeros(N)
         self._ep_len = np.zeros(N, np.int64)
@@ -142,6 +124,14 @@ class UavSubsumeVecEnv(VecEnv):
         self._was_reset = False
         self.episodes_done = 0  # real UAV episodes finished so far
         self.clipped_total = 0  # action entries clipped into the Box
+
+    scenario = engine_view("scenario", "The resolved :class:`Scenario`.")
+    world = engine_view("world", "The :class:`UrbanMap` flown through.")
+    sim = engine_view("sim", "The batched :class:`Simulator` (read-only use).")
+    sim_config = engine_view("sim_config", "The :class:`SimConfig` flown.")
+    layers = engine_view("layers", "Guidance layer order, residual slots included.")
+    residual_slots = engine_view("residual_slots", "Names of the residual slots.")
+    layout = engine_view("layout", "The observation layout (named slices).")
 
     # ------------------------------------------------------------------ seeding
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
@@ -154,7 +144,7 @@ class UavSubsumeVecEnv(VecEnv):
         if seed is None:
             self._pending_seeds = [None] * self.n_envs
             return [None] * self.num_envs
-        _check_seed(seed)
+        check_seed(seed)
         self._pending_seeds = [int(seed) + e for e in range(self.n_envs)]
         return list(np.repeat(self._pending_seeds, self.n_uavs).tolist())
 
@@ -165,7 +155,7 @@ class UavSubsumeVecEnv(VecEnv):
         if len(seeds) != self.n_envs:
             raise ValueError(f"seed_each needs {self.n_envs} seeds, got {len(seeds)}")
         for s in seeds:
-            _check_seed(s)
+            check_seed(s)
         self._pending_seeds = [int(s) for s in seeds]
 
     # ------------------------------------------------------------------ reset
@@ -173,8 +163,7 @@ class UavSubsumeVecEnv(VecEnv):
         seeds = [s if m else None for s, m in zip(self._pending_seeds, env_mask)]
         for e in np.flatnonzero(env_mask):
             self._pending_seeds[e] = None
-        first = not self.engine._was_reset
-        self.engine.reset(seeds, None if first else env_mask)
+        self.engine.reset(seeds, env_mask)
         slots = np.repeat(env_mask, self.n_uavs)
         self._ep_ret[slots] = 0.0
         self._ep_len[slots] = 0
@@ -196,7 +185,7 @@ class UavSubsumeVecEnv(VecEnv):
         if O_all is None:
             O_all = self.observe_all()
         return np.where(np.asarray(self.sim.alive)[:, None], O_all, 0).astype(
-            self._obs_dtype, copy=False
+            self.engine.obs_dtype, copy=False
         )
 
     def observe_all(self) -> NDArray:
@@ -253,7 +242,7 @@ class UavSubsumeVecEnv(VecEnv):
                     "env": int(k // U),
                     "uav": int(k % U),
                 }
-            zero = np.zeros(self.observation_space.shape, self._obs_dtype)
+            zero = np.zeros(self.observation_space.shape, self.engine.obs_dtype)
             for k in np.flatnonzero(padding_end):
                 infos[k] = {
                     "terminal_observation": zero.copy(),

@@ -280,11 +280,10 @@ class _ChunkRecorder:
         self,
         spec: EvalSpec,
         engine: Any,
-        sim: Any,
         seeds: Sequence[int],
         progress: ProgressFn | None,
     ) -> None:
-        sc = engine.scenario
+        sc, sim = engine.scenario, engine.sim
         self.sim, self.seeds, self.progress = sim, list(seeds), progress
         self.E, self.U = len(self.seeds), sc.n_uavs
         self.builders: list[RecordBuilder | None] = [
@@ -356,7 +355,7 @@ def _run_batched_impl(
     sim = eng.sim
     zeros = np.zeros((eng.n, eng.action_dim))
     n_sub = eng.max_cycles * sc.substeps
-    rec = _ChunkRecorder(spec, eng, sim, seeds, progress)
+    rec = _ChunkRecorder(spec, eng, seeds, progress)
     k = 0
 
     def add() -> None:
@@ -410,7 +409,7 @@ def _run_vector_impl(
         _reset_policy(pol, int(s))
     sim = venv.sim
     agents = tuple(sc.agents)
-    rec = _ChunkRecorder(spec, venv.engine, sim, seeds, progress)
+    rec = _ChunkRecorder(spec, venv.engine, seeds, progress)
     rec.add(force=True)
     space = venv.action_space
     A = np.zeros((E * U, int(np.prod(space.shape))), space.dtype)
