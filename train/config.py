@@ -13,7 +13,7 @@ A config file (all sections optional but ``[env]``)::
     [env]
     scenario = "trap"
     n_envs = 16                   # M envs; SB3 sees M * n_uavs slots
-    layers = ["waypoint", "residual", "collision", "ground", "wind"]
+    layers = ["waypoint", "residual", "collision", "uav", "ground", "wind"]
     respawn = false
     [env.overrides]               # any Scenario field
     start_jitter = [40.0, 10.0, 0.1]

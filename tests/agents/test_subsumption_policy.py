@@ -46,7 +46,6 @@ def test_float32_modes_fly_close_to_baseline(mode):
     assert err < 10.0, err
 
 
-@pytest.mark.slow
 def test_paper_episode_no_collision():
     e = u.parallel_env("paper")
     pol = SubsumptionPolicy.for_env(e)

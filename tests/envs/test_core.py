@@ -297,14 +297,9 @@ def test_paper_scenario_short():
     assert agl.min() > 30.0 and wall.min() > 5.0 and uav.min() > 5.0
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(
-    reason="known: seed 1 has a UAV-UAV collision near WP1 (two UAVs converge on the "
-    "same ground waypoint; activation uses v_des only, PHYSICS §7.4 sensitivity)",
-    strict=False,
-)
 def test_paper_scenario_full():
-    """PHYSICS §7.3 success test over 200 s, seeds 1-3 (batched)."""
+    """PHYSICS §7.3 success test over 200 s, seeds 1-3 (batched), default layers (the
+    paper's had a UAV-UAV collision near WP1 on seed 1: issue 13)."""
     seeds = [1, 2, 3]
     sim = paper_sim(len(seeds), seeds)
     agl, wall, uav, t_arr = _paper_metrics(sim, 200.0)

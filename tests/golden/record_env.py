@@ -17,8 +17,13 @@ MODES = ("residual", "guidance", "surfaces")
 STEPS = 15
 
 
+#: The numpy engine's layers (the paper's; the default has "uav" since issue 13).
+PAPER = ("waypoint", "collision", "ground", "wind")
+
+
 def record(mode: str) -> dict[str, np.ndarray]:
-    env = parallel_env(scenario="paper", action_mode=mode)
+    layers = PAPER[:1] + ("residual",) + PAPER[1:] if mode == "residual" else PAPER
+    env = parallel_env(scenario="paper", action_mode=mode, layers=layers)
     obs, _ = env.reset(seed=3)
     agents = list(env.possible_agents)
     rng = np.random.default_rng(11)

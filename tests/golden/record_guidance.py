@@ -276,7 +276,10 @@ def set_governor(gov, d: dict, n: int, G) -> None:
 # task layers, a strided subset elsewhere).
 SKIP = (
     "waypoints_n", "R_sw", "count", "q_nd", "w_nd_d", "layers", "q_layers", "w_layers",
+    "uav",  # the "uav" layer's state (issue 13): not in the paper's layers
 )  # fmt: skip
+#: The paper's four layers, what the numpy engine's DEFAULT_LAYERS were.
+PAPER = ("waypoint", "collision", "ground", "wind")
 ALL = slice(None)
 SOME = slice(0, None, 4)
 
@@ -371,10 +374,10 @@ def outputs(G, d: dict | None = None) -> dict[str, np.ndarray]:
 
     # compose
     for tag, layers, cname in (
-        ("default", G.DEFAULT_LAYERS, "default"),
+        ("default", PAPER, "default"),
         ("res1", RES1, "default"),
         ("res2", RES2, "difference"),
-        ("literal", G.DEFAULT_LAYERS, "literal"),
+        ("literal", PAPER, "literal"),
         ("cpa", RES1, "cpa"),
     ):
         cfg = cfgs[cname]
@@ -392,9 +395,9 @@ def outputs(G, d: dict | None = None) -> dict[str, np.ndarray]:
 
     # one SubsumptionGuidance call and one governor call from random state
     for tag, layers, cname in (
-        ("default", G.DEFAULT_LAYERS, "default"),
+        ("default", PAPER, "default"),
         ("res2", RES2, "difference"),
-        ("literal", G.DEFAULT_LAYERS, "literal"),
+        ("literal", PAPER, "literal"),
     ):
         cfg = cfgs[cname]
         g = G.SubsumptionGuidance(cfg, N, layers=layers)
@@ -438,9 +441,9 @@ def outputs(G, d: dict | None = None) -> dict[str, np.ndarray]:
 
     # closed sequences: guidance + governor over T_SEQ calls
     for tag, layers, cname in (
-        ("default", G.DEFAULT_LAYERS, "default"),
+        ("default", PAPER, "default"),
         ("res2", RES2, "difference"),
-        ("literal", G.DEFAULT_LAYERS, "literal"),
+        ("literal", PAPER, "literal"),
     ):
         _sequence(G, d, o, tag, layers, cfgs[cname])
     return o

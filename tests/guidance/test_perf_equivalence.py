@@ -31,6 +31,7 @@ import pytest
 
 from uav_subsume_env.dynamics import fixedwing as fw
 from uav_subsume_env.envs.core import SimConfig, Simulator
+from uav_subsume_env.guidance import PAPER_LAYERS
 from uav_subsume_env.guidance.filters import FilterState
 from uav_subsume_env.guidance.governor import ReferenceGovernor
 from uav_subsume_env.guidance.subsumption import GuidanceState
@@ -60,7 +61,8 @@ T_A, T_B = 60, 60
 
 # ---------------------------------------------------------------------------- scenarios
 # The reference was recorded with the PROTO rule for UAV obstacles; the default is now
-# "cpa" (closest point of approach), so the replay pins the old rule explicitly.
+# "cpa" (closest point of approach), so the replay pins the old rule explicitly, and
+# the paper's layers (the default has the "uav" layer since issue 13).
 OLD_UAV_RULE = {"uav_activation": "desired"}
 
 
@@ -87,7 +89,7 @@ def _city_b() -> UrbanMap:
 
 def _sim(name: str) -> Simulator:
     if name == "A":
-        cfg = SimConfig(guidance=GuidanceConfig(**OLD_UAV_RULE))
+        cfg = SimConfig(layers=PAPER_LAYERS, guidance=GuidanceConfig(**OLD_UAV_RULE))
         x0 = fw.trim_state(
             cfg.airframe, 50.0, PAPER_STARTS, np.full(7, PAPER_START_HEADING),
             wind_n=np.asarray(cfg.mean_wind_n),

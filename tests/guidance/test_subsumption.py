@@ -8,7 +8,7 @@ import pytest
 from helpers_guidance import forced_state, make_input, run_compose
 
 from uav_subsume_env.guidance import (
-    DEFAULT_LAYERS,
+    PAPER_LAYERS,
     FilterState,
     Frame,
     GuidanceConfig,
@@ -50,8 +50,8 @@ def _run(layers, residual_fn=None, n_steps=60, config=CFG):
 def test_all_tasks_inactive_gives_q_ne_exactly():
     p, v, _ = _scenario()
     inp = make_input(p * [1, 1, 10], v)  # 1000 m up, no obstacles, no wind
-    st = forced_state(4, DEFAULT_LAYERS, CFG, [[0, 3200, -1000]])
-    res, _ = run_compose(DEFAULT_LAYERS, inp, st)
+    st = forced_state(4, PAPER_LAYERS, CFG, [[0, 3200, -1000]])
+    res, _ = run_compose(PAPER_LAYERS, inp, st)
     assert not res.activity[:, 1:].any()
     q_ne = waypoint_task(
         Frame.ned(4), inp.p_n, inp.v_n, np.tile([0, 3200, -1000.0], (4, 1)), CFG
@@ -83,7 +83,7 @@ def test_all_tasks_inactive_gives_q_ne_exactly():
 )
 def test_zero_residual_is_baseline_bit_for_bit(layers, rate):
     cfg = replace(CFG, residual_rate=rate)
-    base = _run(DEFAULT_LAYERS, config=cfg)
+    base = _run(PAPER_LAYERS, config=cfg)
     with_res = _run(layers, config=cfg)
     act = np.array([o.activity for o in base]).any(axis=0)
     assert act[:, 1].any() and act[:, 2].any() and act[:, 3].any()  # tasks engaged
@@ -106,13 +106,13 @@ def test_nonzero_residual_changes_output_and_is_clipped():
 
 
 def test_eq18_19_literal_equals_recursive_compose():
-    outs = _run(DEFAULT_LAYERS, n_steps=30)
+    outs = _run(PAPER_LAYERS, n_steps=30)
     p, v, p_o = _scenario()
     g = SubsumptionGuidance(CFG, 4, waypoints_n=[[0, 3200, 0]])
     for k in range(30):
         inp = make_input(p + v * 0.01 * k, v, p_o_n=p_o, wind_n=[10.0, 0, 0])
         st = g.state
-        res, _ = run_compose(DEFAULT_LAYERS, inp, st)
+        res, _ = run_compose(PAPER_LAYERS, inp, st)
         g(inp)
         ql, wl = res.q_layers, res.w_layers
         q_nd, w_nd_d = eq18_19(
@@ -131,7 +131,7 @@ def test_eq18_19_literal_equals_recursive_compose():
 
 
 def test_sign_continuity_and_unit_norm():
-    outs = _run(DEFAULT_LAYERS, n_steps=80)
+    outs = _run(PAPER_LAYERS, n_steps=80)
     for a, b in zip(outs, outs[1:]):
         assert np.all(np.sum(a.q_nd * b.q_nd, axis=1) >= 0)
         assert np.allclose(np.linalg.norm(b.q_nd, axis=1), 1.0, atol=1e-12)
@@ -163,7 +163,9 @@ def test_waypoint_switching_and_arrival():
 
 def test_layer_validation_names_allowed():
     assert validate_layers(["ground", "residual_x"]) == ("ground", "residual_x")
-    with pytest.raises(ValueError, match="allowed: waypoint, collision, ground, wind"):
+    with pytest.raises(
+        ValueError, match="allowed: waypoint, collision, uav, ground, wind"
+    ):
         validate_layers(("waypoint", "colision"))
     with pytest.raises(ValueError, match="repeated"):
         validate_layers(("waypoint", "residual", "residual"))

@@ -67,7 +67,14 @@ def test_run_folder(trained):
     assert (trained / "model.zip").is_file()
     meta = json.loads((trained / "model.json").read_text())
     assert meta["algo"] == "ppo" and meta["scenario"] == "trap"
-    assert meta["layers"] == ["waypoint", "residual", "collision", "ground", "wind"]
+    assert meta["layers"] == [
+        "waypoint",
+        "residual",
+        "collision",
+        "uav",
+        "ground",
+        "wind",
+    ]
     assert list((trained / "checkpoints").glob("ppo_*_steps.zip"))
     assert (trained / "best_model.zip").is_file()
     assert len(r["eval_history"]) == 2 and r["episodes"] > 0

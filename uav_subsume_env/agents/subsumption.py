@@ -59,7 +59,7 @@ class SubsumptionPolicy:
         action_mode: str = "residual",
         *,
         action_dim: int = 3,
-        layers: Sequence[str] = ("waypoint", "collision", "ground", "wind"),
+        layers: Sequence[str] = ("waypoint", "collision", "uav", "ground", "wind"),
         guidance_config: Any = None,
         dt: float = 0.1,
         airframe: Any = None,

@@ -742,7 +742,9 @@ class Simulator:
             has_buildings=world.n_buildings > 0,
             r_uav=float(gc.r_uav),
             proximity=float(
-                gc.uav_sense_range if gc.uav_activation == "cpa" else gc.uav_proximity
+                gc.uav_sense_range
+                if gc.uav_activation == "cpa" or "uav" in cfg.layers
+                else gc.uav_proximity
             ),
             dmin=2.0 * float(cfg.r_uav_collision),
             uav_collisions=bool(cfg.uav_collisions and U > 1),

@@ -205,10 +205,11 @@ class Scenario:
         start_jitter: (position [m], altitude [m], heading [rad]) half-widths of
             uniform start perturbations, drawn per UAV at each reset.
         action_mode: ``"residual"``, ``"guidance"`` or ``"surfaces"``.
-        layers: guidance layers, lowest priority first; ``None`` means the paper's
-            four with one ``"residual"`` slot above waypoint tracking in residual
-            mode (``("waypoint", "residual", "collision", "ground", "wind")``) and the
-            paper's four otherwise.
+        layers: guidance layers, lowest priority first; ``None`` means
+            ``guidance.DEFAULT_LAYERS`` (``("waypoint", "collision", "uav", "ground",
+            "wind")``; the paper's four, ``PAPER_LAYERS``, with ``paper_literal`` in
+            the guidance overrides), with one ``"residual"`` slot above waypoint
+            tracking in residual mode.
         residual_speed: in residual mode, append an airspeed offset to the action.
         residual_max_angle: bound of each residual rotation vector [rad].
         speed_offset_max: bound of the airspeed offset [m/s] (residual and guidance).
@@ -425,9 +426,12 @@ class Scenario:
         """The guidance layers in use, lowest priority first."""
         if self.layers is not None:
             return self.layers
+        from uav_subsume_env.guidance import DEFAULT_LAYERS, PAPER_LAYERS
+
+        base = PAPER_LAYERS if self.guidance_config.paper_literal else DEFAULT_LAYERS
         if self.action_mode == "residual":
-            return ("waypoint", "residual", "collision", "ground", "wind")
-        return ("waypoint", "collision", "ground", "wind")
+            return base[:1] + ("residual",) + base[1:]
+        return base
 
     @property
     def residual_slots(self) -> tuple[str, ...]:

@@ -633,6 +633,8 @@ def evaluate(
         jitter: start jitter ``(position m, altitude m, heading rad)`` half-widths;
             None keeps the scenario's.
         overrides: more scenario field overrides (e.g. ``{"time_limit": 5.0}``).
+            Without ``layers``, an ``sb3:`` model flies with the layers of its
+            sidecar (:func:`~uav_subsume_env.evaluation.learned.trained_layers`).
         engine: ``"auto"``, ``"env"`` or ``"batched"`` (see the module docstring).
         chunk_size: episodes per worker task (default: balanced over the workers;
             at most 25 for the batched engine).
@@ -659,6 +661,12 @@ def evaluate(
                 f"jitter must be 3 finite numbers >= 0 (m, m, rad), got {jitter!r}"
             )
         ov["start_jitter"] = j
+    if "layers" not in ov:  # a trained model flies with the layers it learned on
+        from .learned import trained_layers
+
+        layers = trained_layers(policy)
+        if layers is not None:
+            ov["layers"] = layers
     spec = EvalSpec(scenario, policy, ov, record_every, engine)
     # fail fast, in this process, on a bad scenario / override / policy
     env = make_env(spec)

@@ -135,6 +135,22 @@ def load_sb3_model(path: str | Path, algo: str | None = None, device: str = "cpu
     raise ValueError(f"sb3 policy: could not load {str(p)!r}: " + "; ".join(errors))
 
 
+def trained_layers(policy: str) -> tuple[str, ...] | None:
+    """The guidance layers a policy spec was trained with, from its sidecar
+    (``sb3:PATH`` only), or None: what :func:`~uav_subsume_env.evaluation.evaluate`
+    flies it with unless ``layers`` is overridden (the observation holds one activity
+    per layer, so a model only fits the layer list it was trained on)."""
+    name, _, arg = str(policy).partition(":")
+    if name != "sb3" or not arg:
+        return None
+    algo, sep, rest = arg.partition(":")
+    p = Path(rest if sep and algo.lower() in _ALGOS else arg)
+    if not p.exists() and p.with_suffix(".zip").exists():
+        p = p.with_suffix(".zip")
+    layers = _sidecar(p).get("layers") if p.is_file() else None
+    return tuple(layers) if layers else None
+
+
 class SB3Policy(ArrayPolicy):
     """A saved SB3 model as a residual policy (shared by all agents).
 

@@ -2,10 +2,15 @@
 
 Frames and names as in :mod:`uav_subsume_env.guidance.tasks` (``q_ab`` rotates b into a,
 ``w_ab_c`` rate of b relative to a in c). The layers are listed **lowest priority
-first**; the default is the paper's ``("waypoint", "collision", "ground", "wind")``:
+first**; the paper's are ``("waypoint", "collision", "ground", "wind")``
+(:data:`PAPER_LAYERS`):
 
     q_nd   = q_ne (x) q_ec (x) q_ch (x) q_hd                                   (18)
     w_nd^d = R_e^d w_ne^e + R_c^d w_ec^c + R_h^d w_ch^h + w_hd^d               (19)
+
+The default (:data:`DEFAULT_LAYERS`) adds ``"uav"``, UAV-UAV avoidance in the vertical
+plane, as one more factor between collision (then buildings only) and ground:
+``("waypoint", "collision", "uav", "ground", "wind")``.
 
 :func:`compose_k` evaluates the layers in order. Each task sees its input vectors
 rotated into the frame left by the layers before it (c^e = R_n^e c^n, ...), which is
@@ -76,14 +81,17 @@ from .tasks import (
     CollisionLatch,
     GuidanceConfig,
     GuidanceInput,
+    GuidanceParams,
     GuidanceWork,
     ResidualState,
+    UavLatch,
     WaypointState,
     _set_identity,
     collision_task_k,
     ground_task_k,
     make_sensors,
     residual_task_k,
+    uav_task_k,
     waypoint_switch_k,
     waypoint_task_k,
     wind_task_k,
@@ -91,6 +99,7 @@ from .tasks import (
 
 __all__ = [
     "DEFAULT_LAYERS",
+    "PAPER_LAYERS",
     "TASK_NAMES",
     "SPEED_GATE_LAYERS",
     "LAYER_WAYPOINT",
@@ -98,8 +107,10 @@ __all__ = [
     "LAYER_GROUND",
     "LAYER_WIND",
     "LAYER_RESIDUAL",
+    "LAYER_UAV",
     "LAYER_USER0",
     "layer_codes",
+    "layer_params",
     "validate_layers",
     "GuidanceState",
     "ComposeResult",
@@ -118,10 +129,14 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-DEFAULT_LAYERS: tuple[str, ...] = ("waypoint", "collision", "ground", "wind")
-TASK_NAMES: tuple[str, ...] = ("waypoint", "collision", "ground", "wind")
+#: The paper's four layers (eq. 18), lowest priority first.
+PAPER_LAYERS: tuple[str, ...] = ("waypoint", "collision", "ground", "wind")
+#: The default: the paper's with UAV-UAV avoidance as a layer of its own above the
+#: buildings (:func:`~uav_subsume_env.guidance.tasks.uav_task_k`, issue 13).
+DEFAULT_LAYERS: tuple[str, ...] = ("waypoint", "collision", "uav", "ground", "wind")
+TASK_NAMES: tuple[str, ...] = ("waypoint", "collision", "uav", "ground", "wind")
 #: Safety layers whose activity subsumes a lower residual's airspeed command.
-SPEED_GATE_LAYERS: tuple[str, ...] = ("collision", "ground")
+SPEED_GATE_LAYERS: tuple[str, ...] = ("collision", "uav", "ground")
 _RESIDUAL = re.compile(r"residual(_[A-Za-z0-9_]+)?")
 
 #: Layer codes of the compiled composer.
@@ -130,6 +145,7 @@ LAYER_COLLISION = 1
 LAYER_GROUND = 2
 LAYER_WIND = 3
 LAYER_RESIDUAL = 4
+LAYER_UAV = 5
 #: First code reserved for registered (user) layers.
 LAYER_USER0 = 16
 _TASK_CODES = {
@@ -137,13 +153,15 @@ _TASK_CODES = {
     "collision": LAYER_COLLISION,
     "ground": LAYER_GROUND,
     "wind": LAYER_WIND,
+    "uav": LAYER_UAV,
 }
 
 
 def validate_layers(layers: Sequence[str]) -> tuple[str, ...]:
     """Check a layer list (lowest priority first) and return it as a tuple.
 
-    Allowed names: ``waypoint``, ``collision``, ``ground``, ``wind`` (each at most once)
+    Allowed names: ``waypoint``, ``collision``, ``uav``, ``ground``, ``wind`` (each at
+    most once)
     and residual slots ``residual`` or ``residual_<tag>`` (unique).
 
     Raises:
@@ -174,8 +192,10 @@ def _residual_names(layers: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(x for x in layers if x not in TASK_NAMES)
 
 
-def _residual_names(layers: tuple[str, ...]) -> tuple[str, ...]:
-    return tuple(x for x in layers if x not in TASK_NAMES)
+def layer_params(config: GuidanceConfig, layers: Sequence[str]) -> GuidanceParams:
+    """The kernels' :class:`GuidanceParams` of a config for a layer list: the
+    config's, with ``uav_layer`` True where the list holds ``"uav"``."""
+    return config.params._replace(uav_layer="uav" in validate_layers(layers))
 
 
 def layer_codes(layers: Sequence[str]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -209,6 +229,7 @@ class GuidanceState(NamedTuple):
         residuals: one :class:`ResidualState` per residual slot, in layer order.
         q_prev: (n, 4) previous q_nd (sign continuity).
         w_filter: filter on w_nd_d, x (n, 3); its derivative is w_nd_d_dot.
+        uav: the ``"uav"`` layer's agreed manoeuvre (None: off).
     """
 
     waypoint: WaypointState
@@ -218,6 +239,7 @@ class GuidanceState(NamedTuple):
     residuals: tuple[ResidualState, ...]
     q_prev: FloatArray
     w_filter: FilterState
+    uav: UavLatch | None = None
 
 
 class GuidanceKernelState(NamedTuple):
@@ -228,7 +250,9 @@ class GuidanceKernelState(NamedTuple):
     latch_is_uav (n,) bool, latch_sign (n,); ground_active (n,) bool; wind_x,
     wind_x_dot (n, 4), wind_init (n,) bool; res_q_prev (n, R, 4), res_x, res_x_dot
     (n, R, 3), res_init (n, R) bool; q_prev (n, 4); w_x, w_x_dot (n, 3), w_init (n,)
-    bool; work, the scratch (:class:`GuidanceWork`).
+    bool; uav_partner (n,) int64, uav_direction, uav_clear (n,) (the ``"uav"``
+    layer, :class:`~uav_subsume_env.guidance.tasks.UavLatch`); work, the scratch
+    (:class:`GuidanceWork`).
     """
 
     waypoints_n: FloatArray
@@ -251,6 +275,9 @@ class GuidanceKernelState(NamedTuple):
     w_x: FloatArray
     w_x_dot: FloatArray
     w_init: BoolArray
+    uav_partner: NDArray[np.int64]
+    uav_direction: FloatArray
+    uav_clear: FloatArray
     work: GuidanceWork
 
 
@@ -432,6 +459,7 @@ def initial_state(
         residuals=tuple(ResidualState.empty(n) for _ in _residual_names(layers)),
         q_prev=np.tile(IDENTITY, (n, 1)),
         w_filter=FilterState.zeros((n,), 3),
+        uav=UavLatch.empty(n),
     )
 
 
@@ -555,6 +583,11 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out):
                     q_l,
                     w_l,
                 )
+            elif code == LAYER_UAV:
+                active = uav_task_k(
+                    gp, sens, i, dt, gs.uav_partner, gs.uav_direction, gs.uav_clear,
+                    work, q_na, w_na, q_l, w_l,
+                )  # fmt: skip
             elif code == LAYER_GROUND:
                 active = ground_task_k(
                     gp, sens, i, gs.ground_active, work, q_na, w_na, q_l, w_l
@@ -612,7 +645,8 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out):
 
 @kernel_inline
 def _speed_gated(codes, activity_i):
-    """A safety layer (collision, ground) above the lowest residual slot is active."""
+    """A safety layer (collision, uav, ground) above the lowest residual slot is
+    active."""
     below = False
     for l in range(codes.shape[0]):
         code = codes[l]
@@ -621,7 +655,7 @@ def _speed_gated(codes, activity_i):
         elif (
             below
             and activity_i[l]
-            and (code == LAYER_COLLISION or code == LAYER_GROUND)
+            and (code == LAYER_COLLISION or code == LAYER_UAV or code == LAYER_GROUND)
         ):
             return True
     return False
@@ -716,6 +750,7 @@ def _kernel_state(state: GuidanceState, n: int) -> GuidanceKernelState:
     W = np.shape(wp.waypoints_n)[1]
     R = len(state.residuals)
     res = state.residuals
+    uav = UavLatch.empty(n) if state.uav is None else state.uav
 
     def stack(get, shape, dtype=np.float64):
         if R == 0:
@@ -743,6 +778,9 @@ def _kernel_state(state: GuidanceState, n: int) -> GuidanceKernelState:
         w_x=_copy(state.w_filter.x, (n, 3)),
         w_x_dot=_copy(state.w_filter.x_dot, (n, 3)),
         w_init=_copy(state.w_filter.init, (n,), np.bool_),
+        uav_partner=_copy(uav.partner, (n,), np.int64),
+        uav_direction=_copy(uav.direction, (n,)),
+        uav_clear=_copy(uav.clear_time, (n,)),
         work=GuidanceWork.empty(n),
     )
 
@@ -772,6 +810,7 @@ def _public_state(ks: GuidanceKernelState) -> GuidanceState:
         ),
         q_prev=c(ks.q_prev),
         w_filter=FilterState(c(ks.w_x), c(ks.w_x_dot), c(ks.w_init)),
+        uav=UavLatch(c(ks.uav_partner), c(ks.uav_direction), c(ks.uav_clear)),
     )
 
 
@@ -820,7 +859,8 @@ def compose(
     res = _residual_stack(residuals, _residual_names(layers), n)
     ks = _kernel_state(state, n)
     out = GuidanceKernelOut.empty(n, len(layers))
-    _compose_loop(config.params, codes, slots, sens, float(inp.dt), ks, res, out)
+    gp = layer_params(config, layers)
+    _compose_loop(gp, codes, slots, sens, float(inp.dt), ks, res, out)
     result = ComposeResult(
         q_nd=out.q_nd,
         w_nd_d=out.w_nd_d,
@@ -896,7 +936,7 @@ class SubsumptionGuidance:
         self.config, self.n = config, int(n)
         self.layers = validate_layers(layers)
         self.residual_layers = _residual_names(self.layers)
-        self.params = config.params
+        self.params = layer_params(config, self.layers)
         self.codes, self.slots = layer_codes(self.layers)
         self.kstate = _kernel_state(initial_state(self.n, self.layers, config), self.n)
         if waypoints_n is not None:
@@ -968,6 +1008,9 @@ class SubsumptionGuidance:
         ks.latch_is_uav[m] = False
         ks.latch_sign[m] = 0.0
         ks.ground_active[m] = False
+        ks.uav_partner[m] = -1
+        ks.uav_direction[m] = 0.0
+        ks.uav_clear[m] = 0.0
         for k in ("wind_x", "wind_x_dot", "res_x", "res_x_dot", "w_x", "w_x_dot"):
             getattr(ks, k)[m] = 0.0
         for k in ("wind_init", "res_init", "w_init"):

@@ -77,6 +77,7 @@ __all__ = [
     "Frame",
     "LayerOutput",
     "CollisionLatch",
+    "UavLatch",
     "WaypointState",
     "ResidualState",
     "clip_rotvec",
@@ -91,6 +92,7 @@ __all__ = [
     "waypoint_switch_k",
     "waypoint_task_k",
     "collision_task_k",
+    "uav_task_k",
     "ground_task_k",
     "wind_task_k",
     "residual_task_k",
@@ -210,6 +212,16 @@ class GuidanceConfig:
     # side for UAVs: "sector" (paper §3, §6.4: from y_w of the closest point),
     # "right" (both pass right: s = -1, the obstacle kept on the left)
     uav_side: str = "sector"
+    # the "uav" layer (UAV-UAV avoidance in the vertical plane, [PROPOSAL], issue 13;
+    # with it in the layer list the collision layer sees buildings only): activate
+    # when, from the actual velocities, the centres come within uav_miss inside
+    # uav_horizon; climb (or descend) at uav_gamma, the higher UAV of a pair up;
+    # complete when that and the lower layers' prediction are clear for uav_hold
+    uav_horizon: float = 6.0  # prediction horizon [s]
+    uav_miss: float = 20.0  # centre distance that must not be predicted [m]
+    uav_gamma: float = math.radians(20.0)  # flight-path angle of the manoeuvre [rad]
+    uav_hold: float = 1.0  # clear time before completion [s]
+    uav_tie: float = 0.5  # |altitude difference| below which the order is by N, E [m]
     c_min: float = 1e-3  # clamp on |c|, |h| inside S^+ [m] (§6.9)
     # ground (§6.6)
     h_safe: float = 40.0  # AGL to keep [m] (paper §4)
@@ -255,6 +267,10 @@ class GuidanceConfig:
             "uav_cpa_horizon",
             "uav_cpa_miss",
             "uav_sense_range",
+            "uav_horizon",
+            "uav_miss",
+            "uav_gamma",
+            "uav_hold",
             "c_min",
             "h_safe",
             "wind_filter_omega",
@@ -268,7 +284,15 @@ class GuidanceConfig:
                 raise ValueError(
                     f"GuidanceConfig.{name} must be > 0, got {getattr(self, name)!r}"
                 )
-        for name in ("r_clear", "t_lookahead", "complete_opening", "activate_closing"):
+        if not self.uav_gamma <= math.radians(60.0):
+            raise ValueError("GuidanceConfig.uav_gamma must be in (0, 60 deg] (rad)")
+        for name in (
+            "r_clear",
+            "t_lookahead",
+            "complete_opening",
+            "activate_closing",
+            "uav_tie",
+        ):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"GuidanceConfig.{name} must be >= 0")
         if self.activate_closing <= -self.complete_opening:
@@ -325,7 +349,10 @@ class GuidanceParams(NamedTuple):
     ``uav_cpa`` (``uav_activation == "cpa"``), ``uav_side_right``
     (``uav_side == "right"``), ``filter_semi_implicit``
     (``filter_method == "semi_implicit"``), ``residual_difference``
-    (``residual_rate == "difference"``).
+    (``residual_rate == "difference"``). ``uav_layer`` is not a config field: it is
+    True where the layer list holds ``"uav"`` (the collision layer then leaves the
+    UAVs to it); :class:`~uav_subsume_env.guidance.subsumption.SubsumptionGuidance`
+    sets it.
     """
 
     Vd: float
@@ -350,6 +377,12 @@ class GuidanceParams(NamedTuple):
     uav_cpa_release: float
     uav_sense_range: float
     uav_side_right: bool
+    uav_layer: bool
+    uav_horizon: float
+    uav_miss: float
+    uav_gamma: float
+    uav_hold: float
+    uav_tie: float
     c_min: float
     h_safe: float
     t_lookahead: float
@@ -395,6 +428,7 @@ class GovernorParams(NamedTuple):
 _PARAM_FLAGS = {
     "uav_cpa": lambda c: c.uav_activation == "cpa",
     "uav_side_right": lambda c: c.uav_side == "right",
+    "uav_layer": lambda c: False,  # set by SubsumptionGuidance from its layers
     "filter_semi_implicit": lambda c: c.filter_method == "semi_implicit",
     "residual_difference": lambda c: c.residual_rate == "difference",
 }
@@ -546,6 +580,26 @@ class CollisionLatch(NamedTuple):
     def empty(cls, n: int) -> CollisionLatch:
         """No obstacle latched."""
         return cls(np.full(n, -1, np.int64), np.zeros(n, bool), np.zeros(n))
+
+
+class UavLatch(NamedTuple):
+    """State of the ``"uav"`` layer (vertical-plane UAV-UAV avoidance).
+
+    Attributes:
+        partner: (n,) int, the UAV (index in the env) the manoeuvre was agreed with,
+            -1 when the layer is off.
+        direction: (n,) float, +1 climb, -1 descend (kept until completion); 0 off.
+        clear_time: (n,) time both predictions have been clear [s].
+    """
+
+    partner: NDArray[np.int64]
+    direction: FloatArray
+    clear_time: FloatArray
+
+    @classmethod
+    def empty(cls, n: int) -> UavLatch:
+        """The layer off."""
+        return cls(np.full(n, -1, np.int64), np.zeros(n), np.zeros(n))
 
 
 class ResidualState(NamedTuple):
@@ -925,6 +979,8 @@ def collision_task_k(
         # the candidate's figures for the §6.5 rules
         p_o, p_o_dot = sens.p_o_n[i, k], sens.p_o_dot_n[i, k]
         uav = sens.is_uav[i, k]
+        if uav and gp.uav_layer:  # the "uav" layer has the UAVs
+            continue
         c0, c1, c2r = p_o[0] - p_n[0], p_o[1] - p_n[1], p_o[2] - p_n[2]  # Lemma 2
         c2 = 0.0 if gp.remark2 else c2r  # Remark 2: zero the z of c^n
         dist = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
@@ -1010,6 +1066,152 @@ def collision_task_k(
     c_c = s * norm3(c_n)  # eq. 11: c^c = [0, s|c^e|, 0]
     # eq. 9: w_ec^c = S^+(c^c) [R_e^c S(w_ne^e) R_n^e c^n - R_n^c c_dot^n]
     _los_rate_k(1, c_c, q_out, R_a_n, w_na_a, c_a, c_dot_n, gp.c_min, work, i, w_out)
+    return True
+
+
+# ------------------------------------------------------------------------------ uav
+
+
+@kernel
+def _cpa_within(r0, r1, r2, u0, u1, u2, T):
+    """Closest approach within the horizon of the other at ``r - u t``, 0 <= t <= T
+    (r other minus own centre, u own minus other velocity).
+
+    Returns:
+        ``(t, m)``: the unclipped time of closest approach [s] (<= 0: opening) and
+        the smallest distance over [0, T] [m].
+    """
+    uu = u0 * u0 + u1 * u1 + u2 * u2
+    t = (r0 * u0 + r1 * u1 + r2 * u2) / uu if uu > 1e-9 else 0.0
+    tp = min(max(t, 0.0), T)
+    m0, m1, m2 = r0 - u0 * tp, r1 - u1 * tp, r2 - u2 * tp
+    return t, math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+
+
+@kernel
+def _uav_order(tie, r0, r1, r2):
+    """+1 if the own UAV is the higher of the pair (r: other minus own centre, NED),
+    else -1; within ``tie`` [m] of level, by north then east coordinate. Antisymmetric
+    (r -> -r flips it), so that the two UAVs of a pair agree without talking."""
+    if r2 > tie:
+        return 1.0
+    if r2 < -tie:
+        return -1.0
+    if r0 != 0.0:
+        return 1.0 if r0 < 0.0 else -1.0
+    return 1.0 if r1 < 0.0 else -1.0
+
+
+@kernel_inline
+def uav_task_k(
+    gp, sens, i, dt, uav_partner, uav_direction, uav_clear, work, q_na, w_na_a,
+    q_out, w_out,
+):  # fmt: skip
+    """UAV-UAV avoidance in the vertical plane, aircraft i ([PROPOSAL], issue 13).
+
+    One more factor of eq. 18 (the paper's remark after eq. 19): it turns the x axis
+    of the frame a left by the layers below onto the same horizontal course at the
+    flight-path angle ``+uav_gamma`` (climb) or ``-uav_gamma`` (descend), the channel
+    that responds fastest. For each UAV candidate (centre c = p_o + r_uav unit(p_o -
+    p), velocity v_o) the closest approach within ``uav_horizon`` is predicted from
+    the actual velocities (v^n - v_o) and from the one the layers below ask for
+    (V_g x_a^n - v_o); a prediction is a threat when closing and the centres come
+    within ``uav_miss``.
+
+    * activate on an actual-velocity threat: the most urgent one is the partner and
+      the direction is agreed by the pair's altitude order (:func:`_uav_order`: the
+      higher climbs, the lower descends), kept for that partner until completion;
+    * while active, every threatening UAV votes by the same order (the partner with
+      the agreed direction): all up -> climb, all down -> descend, both -> level;
+      with none (the hold), the agreed direction;
+    * complete once neither prediction is a threat for ``uav_hold`` seconds.
+
+    Ground avoidance, above it, still stops a descent near the floor. The rate of the
+    factor is taken as zero (as for a residual slot); the §6.8 filter smooths it.
+    Updates ``uav_partner[i]``, ``uav_direction[i]``, ``uav_clear[i]``; writes
+    ``q_au``, ``w_au_u``.
+
+    Returns:
+        The layer's activity.
+    """
+    K = sens.p_o_n.shape[1]
+    p_n, v_n = sens.p_n[i], sens.v_n[i]
+    R_a_n = work.R[i, 0]
+    quat_to_matrix_k(q_na, R_a_n)
+    V_g = norm3(v_n)
+    vd0, vd1, vd2 = V_g * R_a_n[0, 0], V_g * R_a_n[1, 0], V_g * R_a_n[2, 0]
+    T, d = gp.uav_horizon, gp.uav_miss
+    on = uav_partner[i] >= 0
+    partner, agreed = uav_partner[i], uav_direction[i]
+    up, down, threat = False, False, False
+    j_u, t_u, dir_u = -1, math.inf, 0.0  # most urgent actual threat
+    for k in range(K):
+        if not (sens.valid[i, k] and sens.is_uav[i, k]):
+            continue
+        p_o, v_o = sens.p_o_n[i, k], sens.p_o_dot_n[i, k]
+        r0, r1, r2 = p_o[0] - p_n[0], p_o[1] - p_n[1], p_o[2] - p_n[2]
+        f = 1.0 + gp.r_uav / max(math.sqrt(r0 * r0 + r1 * r1 + r2 * r2), 1e-9)
+        r0, r1, r2 = r0 * f, r1 * f, r2 * f  # the other's centre, relative
+        t_a, m_a = _cpa_within(
+            r0, r1, r2, v_n[0] - v_o[0], v_n[1] - v_o[1], v_n[2] - v_o[2], T
+        )
+        t_d, m_d = _cpa_within(r0, r1, r2, vd0 - v_o[0], vd1 - v_o[1], vd2 - v_o[2], T)
+        act = t_a > 0.0 and m_a < d
+        des = t_d > 0.0 and m_d < d
+        if not (act or des):
+            continue
+        j = sens.obstacle_id[i, k]
+        dj = agreed if on and j == partner else _uav_order(gp.uav_tie, r0, r1, r2)
+        if act and t_a < t_u:
+            j_u, t_u, dir_u = j, t_a, dj
+        if on or act:
+            threat = True
+            up = up or dj > 0.0
+            down = down or dj < 0.0
+    if not on:
+        if j_u < 0:
+            _set_identity(q_out, w_out)
+            return False
+        uav_partner[i], uav_direction[i] = j_u, dir_u
+        uav_clear[i] = 0.0
+    elif threat:
+        uav_clear[i] = 0.0
+    else:
+        uav_clear[i] += dt
+        if uav_clear[i] >= gp.uav_hold:
+            uav_partner[i], uav_direction[i], uav_clear[i] = -1, 0.0, 0.0
+            _set_identity(q_out, w_out)
+            return False
+    if up and not down:
+        c = 1.0
+    elif down and not up:
+        c = -1.0
+    elif up and down:
+        c = 0.0
+    else:
+        c = uav_direction[i]
+    # the frame below's course, at the commanded flight-path angle (NED: up is -z)
+    x0, x1, x2 = R_a_n[0, 0], R_a_n[1, 0], R_a_n[2, 0]
+    nh = math.sqrt(x0 * x0 + x1 * x1)
+    if nh < 1e-6:  # vertical: the ground course instead
+        x0, x1 = v_n[0], v_n[1]
+        nh = max(math.sqrt(x0 * x0 + x1 * x1), 1e-12)
+    h0, h1 = x0 / nh, x1 / nh
+    gamma_des = math.asin(min(max(-x2, -1.0), 1.0))
+    if c > 0.0:
+        gamma = max(gamma_des, gp.uav_gamma)
+    elif c < 0.0:
+        gamma = min(gamma_des, -gp.uav_gamma)
+    else:
+        gamma = 0.0
+    t_n, t_a, e1, e3 = work.v[i, 0], work.v[i, 1], work.v[i, 6], work.v[i, 7]
+    cg = math.cos(gamma)
+    _set3(t_n, cg * h0, cg * h1, -math.sin(gamma))
+    mat_t_vec_k(R_a_n, t_n, t_a)  # t^a = R_n^a t^n
+    _set3(e1, 1.0, 0.0, 0.0)
+    _set3(e3, 0.0, 0.0, 1.0)
+    quat_from_two_vectors_k(e1, t_a, e3, True, _TWO_VECTORS_MIN_NORM, q_out)
+    _set3(w_out, 0.0, 0.0, 0.0)
     return True
 
 
