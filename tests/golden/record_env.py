@@ -23,7 +23,18 @@ PAPER = ("waypoint", "collision", "ground", "wind")
 
 def record(mode: str) -> dict[str, np.ndarray]:
     layers = PAPER[:1] + ("residual",) + PAPER[1:] if mode == "residual" else PAPER
-    env = parallel_env(scenario="paper", action_mode=mode, layers=layers)
+    # issue 13's later options off too: buildings are turned around, never climbed
+    go = {"building_climb": False}
+    env = parallel_env(
+        scenario="paper", action_mode=mode, layers=layers, guidance_overrides=go
+    )
+    # the roof column of onboard_obstacles (issue 13) is not in the golden set
+    sl = env.engine.layout.slices["onboard_obstacles"]
+    width = sl.stop - sl.start
+    K = env.engine.sim.n_candidates
+    drop = (
+        np.arange(sl.start + 10, sl.stop, 11) if width == 11 * K else np.array([], int)
+    )
     obs, _ = env.reset(seed=3)
     agents = list(env.possible_agents)
     rng = np.random.default_rng(11)
@@ -35,7 +46,10 @@ def record(mode: str) -> dict[str, np.ndarray]:
             acts[a] = rng.uniform(sp.low, sp.high).astype(np.float32)
         obs, rew, term, trunc, _ = env.step(acts)
         O.append(
-            [obs.get(a, np.zeros_like(env.observation_space(a).low)) for a in agents]
+            [
+                np.delete(obs.get(a, np.zeros_like(env.observation_space(a).low)), drop)
+                for a in agents
+            ]
         )
         R.append([rew.get(a, 0.0) for a in agents])
         T.append([term.get(a, True) for a in agents])

@@ -316,7 +316,11 @@ CONFIGS = {
 def outputs(G, d: dict | None = None) -> dict[str, np.ndarray]:
     """Every recorded call, on the guidance package G."""
     d = inputs() if d is None else d
-    cfgs = {k: G.GuidanceConfig(**v) for k, v in CONFIGS.items()}
+    # later options pinned to what the numpy engine did (issue 13: the box along x_w)
+    fields = G.GuidanceConfig.__dataclass_fields__
+    pinned = {"detect_along": "air", "ground_release": math.inf}
+    pinned = {k: v for k, v in pinned.items() if k in fields}
+    cfgs = {k: G.GuidanceConfig(**{**pinned, **v}) for k, v in CONFIGS.items()}
     C = cfgs["default"]
     o: dict[str, np.ndarray] = {}
     inp = guidance_input(G, d, N)

@@ -53,7 +53,7 @@ from uav_subsume_env.world.urban import Polygon, UrbanMap
 
 DATA = Path(__file__).parent / "data" / "perf_reference.npz"
 RTOL = ATOL = 1e-12
-_INP_ARRAYS = tuple(f for f in GuidanceInput._fields if f != "dt")
+_INP_ARRAYS = tuple(f for f in GuidanceInput._fields if f not in ("dt", "roof_D"))
 _GOV_ARRAYS = ("chi", "gamma", "turn", "mu_cmd", "q_prev", "init")
 _OUT_SKIP = ("layers",)
 T_A, T_B = 60, 60
@@ -63,7 +63,11 @@ T_A, T_B = 60, 60
 # The reference was recorded with the PROTO rule for UAV obstacles; the default is now
 # "cpa" (closest point of approach), so the replay pins the old rule explicitly, and
 # the paper's layers (the default has the "uav" layer since issue 13).
-OLD_UAV_RULE = {"uav_activation": "desired"}
+OLD_UAV_RULE = {
+    "uav_activation": "desired",
+    "detect_along": "air",
+    "ground_release": math.inf,
+}
 
 
 def _cfg_b() -> SimConfig:

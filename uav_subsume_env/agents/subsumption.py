@@ -199,7 +199,7 @@ class SubsumptionPolicy:
             axis=1,
         )
         air = g["onboard_air"]
-        ob = g["onboard_obstacles"]  # (n, K, 10)
+        ob = g["onboard_obstacles"]  # (n, K, 11)
         gr = g["onboard_ground"]
         wind_n = g["wind"] / _S_WIND
         inp = GuidanceInput(
@@ -216,6 +216,7 @@ class SubsumptionPolicy:
             is_uav=ob[..., 7] > 0.5,
             valid=ob[..., 8] > 0.5,
             in_box=ob[..., 9] > 0.5,
+            roof_D=ob[..., 10] / _S_POS,
             p_g_n=gr[:, 0:3] / _S_POS,
             p_g_dot_n=gr[:, 3:6] / _S_VEL,
         )

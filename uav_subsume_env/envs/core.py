@@ -93,6 +93,7 @@ from uav_subsume_env.guidance.subsumption import (
     validate_layers,
 )
 from uav_subsume_env.guidance.tasks import (
+    NO_ROOF,
     GuidanceConfig,
     GuidanceInput,
     Sensors,
@@ -117,6 +118,7 @@ from uav_subsume_env.world.urban import (
     ground_k,
     height_above_ground_k,
     min_uav_distance_k,
+    roof_below_k,
     wall_clearance_k,
 )
 
@@ -234,6 +236,7 @@ class SimConfig:
             half_height=g.box_half_height,
             inflate=g.r_clear,
             roof_margin=self.roof_margin,
+            descent_aware=g.building_climb and not g.paper_literal,
         )
 
 
@@ -300,6 +303,8 @@ class CoreParams(NamedTuple):
     delta_max: float  # surface limit [rad]
     v_max: float  # envelope: |v_b| [m/s]
     w_max: float  # envelope: |w_nb_b| [rad/s]
+    box_ground: bool  # detection box along the ground velocity (else x_w)
+    roof_ground: bool  # the roof under an aircraft is its ground (building_climb)
 
 
 class CoreState(NamedTuple):
@@ -386,7 +391,7 @@ def _sensors(n: int, Kp: int) -> Sensors:
         vr_n=z((n, 3)), p_o_n=z((n, Kp, 3)), p_o_dot_n=z((n, Kp, 3)),
         obstacle_id=np.full((n, Kp), -1, np.int64), is_uav=z((n, Kp), np.bool_),
         valid=z((n, Kp), np.bool_), in_box=z((n, Kp), np.bool_), p_g_n=z((n, 3)),
-        p_g_dot_n=z((n, 3)),
+        p_g_dot_n=z((n, 3)), roof_D=np.full((n, Kp), NO_ROOF),
     )  # fmt: skip
 
 
@@ -426,6 +431,11 @@ def _sense_env(cp, m, box, gks, st, sens, e):
         st.agl[i] = ground_k(
             m, p_n, v_n, False, sens.p_g_n[i], sens.p_g_dot_n[i], st.normal[i]
         )
+        if cp.roof_ground and cp.has_buildings:  # a roof below is the ground seen
+            top = roof_below_k(m, p_n[0], p_n[1])
+            if top > -sens.p_g_n[i, 2]:
+                sens.p_g_n[i, 2] = -top
+                sens.p_g_dot_n[i, 2] = 0.0
         for s in range(Kp):
             for k in range(3):
                 sens.p_o_n[i, s, k] = p_n[k]
@@ -434,14 +444,15 @@ def _sense_env(cp, m, box, gks, st, sens, e):
             sens.is_uav[i, s] = False
             sens.valid[i, s] = False
             sens.in_box[i, s] = False
+            sens.roof_D[i, s] = NO_ROOF
     if cp.has_buildings:  # buildings in each box, then the sensors' slots
         for u in range(U):
             i = e0 + u
             alive = st.alive[i]
             p_n, v_n = sens.p_n[i], sens.v_n[i]
             detect_k(
-                m, box, p_n, sens.x_w_n[i], v_n, st.det_index[i], st.det_p[i],
-                st.det_pd[i], st.det_d[i],
+                m, box, p_n, v_n if cp.box_ground else sens.x_w_n[i], v_n,
+                st.det_index[i], st.det_p[i], st.det_pd[i], st.det_d[i],
             )  # fmt: skip
             lb = gks.latch_id[i]
             seen = False
@@ -451,6 +462,8 @@ def _sense_env(cp, m, box, gks, st, sens, e):
                     sens.p_o_n[i, s, k] = st.det_p[i, s, k]
                     sens.p_o_dot_n[i, s, k] = st.det_pd[i, s, k]
                 sens.obstacle_id[i, s] = b
+                if b >= 0:
+                    sens.roof_D[i, s] = -m.tops[b]
                 ok = b >= 0 and alive
                 sens.valid[i, s] = ok
                 sens.in_box[i, s] = ok
@@ -461,6 +474,7 @@ def _sense_env(cp, m, box, gks, st, sens, e):
                     m, lb, p_n, v_n, sens.p_o_n[i, Kd], sens.p_o_dot_n[i, Kd]
                 )
                 sens.obstacle_id[i, Kd] = lb
+                sens.roof_D[i, Kd] = -m.tops[lb]
                 sens.valid[i, Kd] = True
     if cp.uav_k == 0:
         return
@@ -752,6 +766,8 @@ class Simulator:
             delta_max=float(cfg.airframe.delta_max),
             v_max=ENVELOPE_V_MAX,
             w_max=ENVELOPE_W_MAX,
+            box_ground=bool(self.guidance.params.box_ground),
+            roof_ground=bool(self.guidance.params.building_climb),
         )
         self._af = cfg.airframe.params
         R = self.n_residual_slots

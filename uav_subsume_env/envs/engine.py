@@ -22,6 +22,7 @@ flies the same episode whatever E is and whatever the other envs do.
 from __future__ import annotations
 
 import functools
+import warnings
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -142,6 +143,16 @@ class Engine:
         self.residual_slots = sc.residual_slots
         self.sim = Simulator(self.world, E, U, self.sim_config)
         self.starts_n, self.start_headings = sc.nominal_starts(self.world)
+        #: :class:`~uav_subsume_env.envs.flyability.Flyability` of the geometry
+        self.flyability = sc.flyability(self.world)
+        if not self.flyability.flyable:
+            r = self.flyability.reasons
+            more = f" (and {len(r) - 1} more)" if len(r) > 1 else ""
+            warnings.warn(
+                f"scenario {sc.name!r} is not flyable for this airframe at "
+                f"{sc.Vd:g} m/s: {r[0]}{more}",
+                stacklevel=3,
+            )
         self.waypoints = sc.waypoint_lists(self.world, self.starts_n)  # (U, W, 3)
         W = self.waypoints.shape[1]
         self.switch_radii = sc.switch_radii(W)

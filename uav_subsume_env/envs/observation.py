@@ -201,11 +201,11 @@ def make_layout(K: int, M: int, W: int, layers: tuple[str, ...]) -> ObservationL
             ),
             F(
                 "onboard_obstacles",
-                (K, 10),
+                (K, 11),
                 1.0,
                 "SI",
                 "per candidate: p_o_n * 2^-10, p_o_dot_n * 2^-6, id, is_uav, valid, "
-                "in_box",
+                "in_box, roof_D * 2^-10",
                 on,
             ),
             F(
@@ -250,7 +250,8 @@ class ObsSources(NamedTuple):
         agl: (n,) height above ground [m].
         p_wp_n: (n, 3) current waypoint [m]; wp_index: (n,) int; wp_count: (n,) int.
         p_o_n, p_o_dot_n: (n, K, 3); obstacle_id: (n, K) int; is_uav, valid, in_box:
-            (n, K) bool. Obstacle candidates as guidance will see them next substep.
+            (n, K) bool; roof_D: (n, K) roof NED D [m] (``NO_ROOF`` if none).
+            Obstacle candidates as guidance will see them next substep.
         p_g_n, p_g_dot_n: (n, 3) ground point and its velocity.
         q_nr: (n, 4) baseline reference; w_nr_r: (n, 3); Vd: (n,).
         activity: (n, L) bool.
@@ -280,6 +281,7 @@ class ObsSources(NamedTuple):
     is_uav: BoolArray
     valid: BoolArray
     in_box: BoolArray
+    roof_D: FloatArray
     p_g_n: FloatArray
     p_g_dot_n: FloatArray
     q_nr: FloatArray
@@ -409,6 +411,7 @@ def sim_sources(
         is_uav=inp.is_uav,
         valid=inp.valid,
         in_box=inp.in_box,
+        roof_D=inp.roof_D,
         p_g_n=inp.p_g_n,
         p_g_dot_n=inp.p_g_dot_n,
         q_nr=q_nr,
@@ -464,6 +467,7 @@ def build_observations(
             flags[..., 1:2],
             flags[..., 0:1],
             flags[..., 2:3],
+            src.roof_D[..., None] * S_POS,
         ],
         axis=-1,
     )

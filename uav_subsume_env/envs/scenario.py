@@ -536,6 +536,24 @@ class Scenario:
                 f"layout {self.layout!r}: bad layout_kwargs: {e}"
             ) from None
 
+    def flyability(self, world: Any = None) -> Any:
+        """Whether a fixed-wing can fly this scenario's geometry with its guidance
+        (:func:`~uav_subsume_env.envs.flyability.check_flyability`): the flight band
+        starts at the lowest start altitude minus the altitude jitter or the lowest
+        waypoint, whichever is lower, and not below ``h_safe``."""
+        from .flyability import check_flyability
+
+        world = self.build_world() if world is None else world
+        starts, _ = self.nominal_starts(world)
+        wps = self.waypoint_lists(world, starts)
+        lowest = min(
+            float((-starts[:, 2]).min()) - float(self.start_jitter[1]),
+            float((-wps[..., 2]).min()),
+        )
+        g = self.guidance_config
+        h_low = max(float(g.h_safe), lowest)
+        return check_flyability(world, g, h_low, self.sim_config.roof_margin)
+
     def nominal_starts(self, world) -> tuple[FloatArray, FloatArray]:
         """Un-jittered starts: ``(p_n (n, 3) [m], heading (n,) [rad])``."""
         n = self.n_uavs
@@ -768,7 +786,18 @@ def _city(n_uavs: int = 8, seed: int = 0, **overrides: Any) -> Scenario:
         time_limit=120.0,
         start_jitter=(10.0, 5.0, math.radians(3.0)),
     )
-    return sc.replace(**overrides) if overrides else sc
+    sc = sc.replace(**overrides) if overrides else sc
+    if "box_length" not in sc.guidance_overrides:
+        # issue 13: a detection box long enough to climb over the tallest roof of
+        # the flight band (the streets are narrower than the turning diameter),
+        # laid along the ground track: in the 10 m/s crosswind the air velocity is
+        # 11 deg off it, the far end of a 440 m box 85 m to the side
+        fly = sc.flyability()
+        if not fly.flyable and math.isfinite(fly.climb_box_length):
+            L = max(250.0, 10.0 * math.ceil(fly.climb_box_length / 10.0))
+            go = {"detect_along": "ground", **sc.guidance_overrides, "box_length": L}
+            sc = sc.replace(guidance_overrides=go)
+    return sc
 
 
 def _city_single(**overrides: Any) -> Scenario:

@@ -49,6 +49,7 @@ from .subsumption import (
     validate_layers,
 )
 from .tasks import (
+    NO_ROOF,
     CollisionLatch,
     Frame,
     GovernorConfig,
@@ -95,6 +96,7 @@ __all__ = [
     "SPEED_GATE_LAYERS",
     "TASK_NAMES",
     "CollisionLatch",
+    "NO_ROOF",
     "ComposeResult",
     "FilterState",
     "Frame",

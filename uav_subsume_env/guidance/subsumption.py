@@ -247,9 +247,9 @@ class GuidanceKernelState(NamedTuple):
 
     W waypoints, R residual slots. Attributes: waypoints_n (n, W, 3), R_sw (n, W),
     wp_count, wp_index (n,) int64, arrived (n,) bool; latch_id (n,) int64,
-    latch_is_uav (n,) bool, latch_sign (n,); ground_active (n,) bool; wind_x,
-    wind_x_dot (n, 4), wind_init (n,) bool; res_q_prev (n, R, 4), res_x, res_x_dot
-    (n, R, 3), res_init (n, R) bool; q_prev (n, 4); w_x, w_x_dot (n, 3), w_init (n,)
+    latch_is_uav (n,) bool, latch_sign (n,), latch_climb (n,) bool; ground_active
+    (n,) bool; wind_x, wind_x_dot (n, 4), wind_init (n,) bool; res_q_prev (n, R, 4),
+    res_x, res_x_dot (n, R, 3), res_init (n, R) bool; q_prev (n, 4); w_x, w_x_dot (n, 3), w_init (n,)
     bool; uav_partner (n,) int64, uav_direction, uav_clear (n,) (the ``"uav"``
     layer, :class:`~uav_subsume_env.guidance.tasks.UavLatch`); work, the scratch
     (:class:`GuidanceWork`).
@@ -263,6 +263,7 @@ class GuidanceKernelState(NamedTuple):
     latch_id: NDArray[np.int64]
     latch_is_uav: BoolArray
     latch_sign: FloatArray
+    latch_climb: BoolArray
     ground_active: BoolArray
     wind_x: FloatArray
     wind_x_dot: FloatArray
@@ -577,6 +578,7 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out):
                     gs.latch_id,
                     gs.latch_is_uav,
                     gs.latch_sign,
+                    gs.latch_climb,
                     work,
                     q_na,
                     w_na,
@@ -586,7 +588,7 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out):
             elif code == LAYER_UAV:
                 active = uav_task_k(
                     gp, sens, i, dt, gs.uav_partner, gs.uav_direction, gs.uav_clear,
-                    work, q_na, w_na, q_l, w_l,
+                    gs.latch_climb, work, q_na, w_na, q_l, w_l,
                 )  # fmt: skip
             elif code == LAYER_GROUND:
                 active = ground_task_k(
@@ -766,6 +768,11 @@ def _kernel_state(state: GuidanceState, n: int) -> GuidanceKernelState:
         latch_id=_copy(state.collision.obstacle_id, (n,), np.int64),
         latch_is_uav=_copy(state.collision.is_uav, (n,), np.bool_),
         latch_sign=_copy(state.collision.sign, (n,)),
+        latch_climb=_copy(
+            False if state.collision.climb is None else state.collision.climb,
+            (n,),
+            np.bool_,
+        ),
         ground_active=_copy(state.ground_active, (n,), np.bool_),
         wind_x=_copy(state.wind_filter.x, (n, 4)),
         wind_x_dot=_copy(state.wind_filter.x_dot, (n, 4)),
@@ -796,7 +803,9 @@ def _public_state(ks: GuidanceKernelState) -> GuidanceState:
             c(ks.wp_index),
             c(ks.arrived),
         ),
-        collision=CollisionLatch(c(ks.latch_id), c(ks.latch_is_uav), c(ks.latch_sign)),
+        collision=CollisionLatch(
+            c(ks.latch_id), c(ks.latch_is_uav), c(ks.latch_sign), c(ks.latch_climb)
+        ),
         ground_active=c(ks.ground_active),
         wind_filter=FilterState(c(ks.wind_x), c(ks.wind_x_dot), c(ks.wind_init)),
         residuals=tuple(
@@ -1007,6 +1016,7 @@ class SubsumptionGuidance:
         ks.latch_id[m] = -1
         ks.latch_is_uav[m] = False
         ks.latch_sign[m] = 0.0
+        ks.latch_climb[m] = False
         ks.ground_active[m] = False
         ks.uav_partner[m] = -1
         ks.uav_direction[m] = 0.0

@@ -97,12 +97,16 @@ __all__ = [
     "wind_task_k",
     "residual_task_k",
     "detection_box_k",
+    "NO_ROOF",
 ]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 G = 9.81
+#: roof_D of a candidate without a roof (UAVs, padding, unknown) [m]: 10 km up, so
+#: that climbing over it is never feasible (finite, for observations).
+NO_ROOF = -1.0e4
 #: Minimal norm below which quat_from_two_vectors gives the identity.
 _TWO_VECTORS_MIN_NORM = 1e-12
 
@@ -190,6 +194,22 @@ class GuidanceConfig:
         3.0  # with a building latched, UAVs only within this*r_uav
     )
     complete_range_factor: float = 2.0  # complete beyond this * box_length [m/m]
+    # buildings in 3-D ([PROPOSAL], issue 13): on latching a building, climb over it
+    # instead of turning when the climb to roof + climb_margin fits, with
+    # climb_safety to spare, in the distance left after climb_response seconds at
+    # climb_gamma; off (turn only, Remark 2) with paper_literal
+    building_climb: bool = True
+    climb_gamma: float = math.radians(25.0)  # flight-path angle of the climb [rad]
+    climb_margin: float = 20.0  # height over the roof to reach [m]
+    climb_response: float = 1.0  # time before the climb starts to pay [s]
+    climb_safety: float = 0.8  # use at most this share of the reachable climb
+    # the detection box (and the sector sign) along the air velocity ("air", the
+    # paper's; forced by paper_literal) or the ground velocity ("ground", issue 13:
+    # in the crosswind the air velocity points 12-14 deg off the track). Measured
+    # with the "uav" layer, 100 paper seeds: "ground" 1-2 building collisions, "air"
+    # none (the track offset had mattered through the old UAV turns), so "air"
+    # stays the default
+    detect_along: str = "air"
     building_preempts_uav: bool = True  # a closing building in the box replaces a
     # latched UAV that is not within uav_ignore_factor * r_uav (False: PROTO rule)
     # UAV obstacles (moving), PHYSICS §6.5 [PROPOSAL]. "desired": the static rule
@@ -228,6 +248,10 @@ class GuidanceConfig:
     t_lookahead: float = 2.0  # AGL prediction horizon [s]
     descend_on: float = 0.02  # activate only if x_a^n . e3 > this
     descend_off: float = 0.0  # complete when x_a^n . e3 <= this
+    # also complete when the predicted AGL is above h_safe + this [m] (issue 13: a
+    # layer latched over a roof held level flight at any height after it; inf: the
+    # paper's rule, also with paper_literal)
+    ground_release: float = 20.0
     remark2: bool = True  # zero z of c^n and x, y of h^n (paper Remark 2)
     # wind (§6.7)
     wind_compensation: bool = True
@@ -271,6 +295,9 @@ class GuidanceConfig:
             "uav_miss",
             "uav_gamma",
             "uav_hold",
+            "climb_gamma",
+            "climb_margin",
+            "climb_safety",
             "c_min",
             "h_safe",
             "wind_filter_omega",
@@ -284,6 +311,15 @@ class GuidanceConfig:
                 raise ValueError(
                     f"GuidanceConfig.{name} must be > 0, got {getattr(self, name)!r}"
                 )
+        if not self.climb_gamma <= math.radians(60.0):
+            raise ValueError("GuidanceConfig.climb_gamma must be in (0, 60 deg] (rad)")
+        if not self.climb_safety <= 1.0:
+            raise ValueError("GuidanceConfig.climb_safety must be in (0, 1]")
+        if self.detect_along not in ("ground", "air"):
+            raise ValueError(
+                "GuidanceConfig.detect_along must be 'ground' or 'air', "
+                f"got {self.detect_along!r}"
+            )
         if not self.uav_gamma <= math.radians(60.0):
             raise ValueError("GuidanceConfig.uav_gamma must be in (0, 60 deg] (rad)")
         for name in (
@@ -292,6 +328,8 @@ class GuidanceConfig:
             "complete_opening",
             "activate_closing",
             "uav_tie",
+            "climb_response",
+            "ground_release",
         ):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"GuidanceConfig.{name} must be >= 0")
@@ -349,7 +387,9 @@ class GuidanceParams(NamedTuple):
     ``uav_cpa`` (``uav_activation == "cpa"``), ``uav_side_right``
     (``uav_side == "right"``), ``filter_semi_implicit``
     (``filter_method == "semi_implicit"``), ``residual_difference``
-    (``residual_rate == "difference"``). ``uav_layer`` is not a config field: it is
+    (``residual_rate == "difference"``), ``box_ground`` (``detect_along ==
+    "ground"``); ``building_climb`` and ``box_ground`` are off with ``paper_literal``.
+    ``uav_layer`` is not a config field: it is
     True where the layer list holds ``"uav"`` (the collision layer then leaves the
     UAVs to it); :class:`~uav_subsume_env.guidance.subsumption.SubsumptionGuidance`
     sets it.
@@ -371,6 +411,12 @@ class GuidanceParams(NamedTuple):
     uav_ignore_factor: float
     complete_range_factor: float
     building_preempts_uav: bool
+    building_climb: bool
+    climb_gamma: float
+    climb_margin: float
+    climb_response: float
+    climb_safety: float
+    box_ground: bool
     uav_cpa: bool
     uav_cpa_horizon: float
     uav_cpa_miss: float
@@ -388,6 +434,7 @@ class GuidanceParams(NamedTuple):
     t_lookahead: float
     descend_on: float
     descend_off: float
+    ground_release: float
     remark2: bool
     wind_compensation: bool
     wind_exact_triangle: bool
@@ -429,6 +476,9 @@ _PARAM_FLAGS = {
     "uav_cpa": lambda c: c.uav_activation == "cpa",
     "uav_side_right": lambda c: c.uav_side == "right",
     "uav_layer": lambda c: False,  # set by SubsumptionGuidance from its layers
+    "building_climb": lambda c: c.building_climb and not c.paper_literal,
+    "ground_release": lambda c: math.inf if c.paper_literal else c.ground_release,
+    "box_ground": lambda c: c.detect_along == "ground" and not c.paper_literal,
     "filter_semi_implicit": lambda c: c.filter_method == "semi_implicit",
     "residual_difference": lambda c: c.residual_rate == "difference",
 }
@@ -495,6 +545,9 @@ class GuidanceInput(NamedTuple):
             None (synthetic inputs), :func:`detection_box` tests the closest points.
         p_g_n: (n, 3) closest ground point [m]; flat ground ``[p_N, p_E, 0]`` if None.
         p_g_dot_n: (n, 3) its velocity [m/s]; ``[v_N, v_E, 0]`` if None.
+        roof_D: (n, K) roof of each building candidate, NED D [m] (-height);
+            :data:`NO_ROOF` for UAVs and padding, and everywhere if None (then no
+            building is climbed over).
     """
 
     p_n: FloatArray
@@ -512,6 +565,7 @@ class GuidanceInput(NamedTuple):
     in_box: BoolArray | None = None
     p_g_n: FloatArray | None = None
     p_g_dot_n: FloatArray | None = None
+    roof_D: FloatArray | None = None
 
 
 class Frame(NamedTuple):
@@ -570,16 +624,21 @@ class CollisionLatch(NamedTuple):
         obstacle_id: (n,) int, -1 when none.
         is_uav: (n,) bool.
         sign: (n,) float s = +-1 of c^c = [0, s|c|, 0]; 0 when none.
+        climb: (n,) bool, the latched building is climbed over, not turned from
+            (None: False).
     """
 
     obstacle_id: NDArray[np.int64]
     is_uav: BoolArray
     sign: FloatArray
+    climb: BoolArray | None = None
 
     @classmethod
     def empty(cls, n: int) -> CollisionLatch:
         """No obstacle latched."""
-        return cls(np.full(n, -1, np.int64), np.zeros(n, bool), np.zeros(n))
+        return cls(
+            np.full(n, -1, np.int64), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool)
+        )
 
 
 class UavLatch(NamedTuple):
@@ -625,7 +684,7 @@ class Sensors(NamedTuple):
 
     Shapes: p_n, v_n, x_w_n, wind_n, vr_n, p_g_n, p_g_dot_n (n, 3); Va (n,);
     p_o_n, p_o_dot_n (n, K, 3); obstacle_id (n, K) int64; is_uav, valid, in_box
-    (n, K) bool. float64 otherwise; C-contiguous.
+    (n, K) bool; roof_D (n, K). float64 otherwise; C-contiguous.
     """
 
     p_n: FloatArray
@@ -642,6 +701,7 @@ class Sensors(NamedTuple):
     in_box: BoolArray
     p_g_n: FloatArray
     p_g_dot_n: FloatArray
+    roof_D: FloatArray
 
 
 class GuidanceWork(NamedTuple):
@@ -674,7 +734,8 @@ def make_sensors(inp: GuidanceInput, config: GuidanceConfig) -> Sensors:
     ``wind_n`` zero; ``vr_n = v_n - wind_n``; no obstacles (K = 0); ``p_o_dot_n``
     zero; ``obstacle_id`` 0..K-1; ``is_uav`` False; ``valid`` True; ``in_box`` from
     :func:`detection_box`; flat ground ``[p_N, p_E, 0]`` moving with ``[v_N, v_E,
-    0]`` if ``p_g_n`` is None, ``p_g_dot_n`` zero if only it is None.
+    0]`` if ``p_g_n`` is None, ``p_g_dot_n`` zero if only it is None; ``roof_D``
+    :data:`NO_ROOF`.
     """
     p_n = _arr(inp.p_n, np.shape(inp.p_n))
     n = p_n.shape[0]
@@ -703,12 +764,15 @@ def make_sensors(inp: GuidanceInput, config: GuidanceConfig) -> Sensors:
             np.zeros((n, 3)) if inp.p_g_dot_n is None else _arr(inp.p_g_dot_n, (n, 3))
         )
     x_w_n = _arr(inp.x_w_n, (n, 3))
+    roof_D = (
+        np.full((n, K), NO_ROOF) if inp.roof_D is None else _arr(inp.roof_D, (n, K))
+    )
     if inp.in_box is None:
         in_box = np.zeros((n, K), bool)
         y_box = np.zeros((n, K))
-        _detection_box_loop(
-            config.params, p_n, x_w_n, p_o_n, is_uav, valid, in_box, y_box
-        )
+        gp = config.params
+        box_x = v_n if gp.box_ground else x_w_n
+        _detection_box_loop(gp, p_n, box_x, p_o_n, is_uav, valid, in_box, y_box)
     else:
         in_box = _arr(inp.in_box, (n, K), np.bool_)
     return Sensors(
@@ -726,6 +790,7 @@ def make_sensors(inp: GuidanceInput, config: GuidanceConfig) -> Sensors:
         in_box=in_box,
         p_g_n=p_g_n,
         p_g_dot_n=p_g_dot_n,
+        roof_D=roof_D,
     )
 
 
@@ -831,6 +896,38 @@ def waypoint_task_k(gp, work, i, q_na, w_na_a, p_n, v_n, p_wp_n, q_out, w_out):
     _los_rate_k(0, s, q_out, R_a_n, w_na_a, e_a, minus_v, gp.e_min, work, i, w_out)
 
 
+# ---------------------------------------------------------------- vertical plane
+
+
+@kernel_inline
+def _course_at_gamma_k(R_a_n, v_n, c, gamma_set, work, i, q_out):
+    """The rotation q_{a,new} that turns the x axis of frame a (``R_a_n`` = R_a^n)
+    onto its own course (horizontal direction; the ground course ``v_n`` if x_a is
+    vertical) at the flight-path angle ``max(gamma_a, gamma_set)`` for c > 0,
+    ``min(gamma_a, -gamma_set)`` for c < 0 and 0 (level) for c = 0; gamma_a that of
+    x_a. A rotation in the vertical plane through x_a (NED: up is -z)."""
+    x0, x1, x2 = R_a_n[0, 0], R_a_n[1, 0], R_a_n[2, 0]
+    nh = math.sqrt(x0 * x0 + x1 * x1)
+    if nh < 1e-6:  # vertical: the ground course instead
+        x0, x1 = v_n[0], v_n[1]
+        nh = max(math.sqrt(x0 * x0 + x1 * x1), 1e-12)
+    h0, h1 = x0 / nh, x1 / nh
+    gamma_a = math.asin(min(max(-x2, -1.0), 1.0))
+    if c > 0.0:
+        gamma = max(gamma_a, gamma_set)
+    elif c < 0.0:
+        gamma = min(gamma_a, -gamma_set)
+    else:
+        gamma = 0.0
+    t_n, t_a, e1, e3 = work.v[i, 0], work.v[i, 1], work.v[i, 6], work.v[i, 7]
+    cg = math.cos(gamma)
+    _set3(t_n, cg * h0, cg * h1, -math.sin(gamma))
+    mat_t_vec_k(R_a_n, t_n, t_a)  # t^a = R_n^a t^n
+    _set3(e1, 1.0, 0.0, 0.0)
+    _set3(e3, 0.0, 0.0, 1.0)
+    quat_from_two_vectors_k(e1, t_a, e3, True, _TWO_VECTORS_MIN_NORM, q_out)
+
+
 # ------------------------------------------------------------------------ collision
 
 
@@ -917,8 +1014,9 @@ def _cpa(r0, r1, r2, u0, u1, u2):
 
 @kernel_inline
 def collision_task_k(
-    gp, sens, i, latch_id, latch_is_uav, latch_sign, work, q_na, w_na_a, q_out, w_out
-):
+    gp, sens, i, latch_id, latch_is_uav, latch_sign, latch_climb, work, q_na, w_na_a,
+    q_out, w_out,
+):  # fmt: skip
     """Collision avoidance, eqs. 8-11 (task 2), with the §6.4-6.5 rules, aircraft i.
 
     Latching, sector sign and completion (§6.5) with v_des = V_g x_a^n, the velocity
@@ -936,9 +1034,20 @@ def collision_task_k(
 
     ``uav_cpa``: UAV activation / completion from the closest point of approach; a
     threatening UAV is never ignored and yields only to a closer building.
+    ``uav_layer``: UAVs are left to the ``"uav"`` layer. ``box_ground``: the box and
+    the sector sign along the ground velocity instead of x_w.
 
-    Updates the latch ``latch_id[i]``, ``latch_is_uav[i]``, ``latch_sign[i]``; writes
-    ``q_ac``, ``w_ac_c``.
+    ``building_climb`` (buildings in 3-D): when a building is latched and the climb
+    to its roof + ``climb_margin`` is at most ``climb_safety`` x what the aircraft
+    climbs at ``climb_gamma`` over the horizontal distance left after
+    ``climb_response`` seconds, the layer climbs over it (``latch_climb[i]``): the x
+    axis of the frame below is turned onto its own course at ``max(gamma_below,
+    climb_gamma)``, a rotation in the vertical plane as Remark 2 does for the ground;
+    it completes once the roof + margin is reached (or by the rules above).
+    Otherwise it turns (Lemma 2).
+
+    Updates the latch ``latch_id[i]``, ``latch_is_uav[i]``, ``latch_sign[i]``,
+    ``latch_climb[i]``; writes ``q_ac``, ``w_ac_c``.
 
     Returns:
         The layer's activity.
@@ -950,8 +1059,9 @@ def collision_task_k(
     V_g = norm3(v_n)
     # §6.5: v_des = V_g x_a^n, x_a^n the first column of R_a^n
     vd0, vd1, vd2 = V_g * R_a_n[0, 0], V_g * R_a_n[1, 0], V_g * R_a_n[2, 0]
-    y0, y1, y2 = _box_y_k(sens.x_w_n[i])
+    y0, y1, y2 = _box_y_k(v_n if gp.box_ground else sens.x_w_n[i])
     l_id, l_uav = latch_id[i], latch_is_uav[i]
+    climb_reach = math.tan(gp.climb_gamma) * gp.climb_safety
     cpa = gp.uav_cpa
     uav_near = gp.uav_ignore_factor * gp.r_uav
 
@@ -970,8 +1080,8 @@ def collision_task_k(
     # new latch: the closest eligible one and the closest eligible building
     keep = False
     cur_dist, centre_l = math.inf, 0.0
-    j_c, best, sign_c = -1, math.inf, 0.0
-    j_b, best_b, sign_b = -1, math.inf, 0.0
+    j_c, best, sign_c, climb_c = -1, math.inf, 0.0, False
+    j_b, best_b, sign_b, climb_b = -1, math.inf, 0.0, False
     for m in range(-1, K):
         k = j_l if m < 0 else m
         if k < 0:
@@ -997,6 +1107,10 @@ def collision_task_k(
         scale = V_g * dist
         can = in_box and closing > gp.activate_closing * scale
         opening = closing <= -gp.complete_opening * scale
+        # 3-D: the climb to roof + margin, and whether it fits before the wall
+        need = p_n[2] - sens.roof_D[i, k] + gp.climb_margin
+        run = max(dist - V_g * gp.climb_response, 0.0)
+        climb = gp.building_climb and not uav and need <= climb_reach * run
         if cpa and uav:  # moving obstacles: closest approach of the centres (3-D)
             f = 1.0 + gp.r_uav / max(raw, 1e-9)
             r0, r1, r2 = c0 * f, c1 * f, c2r * f
@@ -1015,6 +1129,8 @@ def collision_task_k(
         if m < 0:
             cur_dist, centre_l = dist, centre
             complete = opening or dist > gp.complete_range_factor * gp.box_length
+            if latch_climb[i] and need <= 0.0:  # over the roof with the margin
+                complete = True
             keep = not complete
             continue
         # with a building latched, UAVs only when close; with "cpa", a UAV on a
@@ -1022,9 +1138,9 @@ def collision_task_k(
         ignored = keep and not l_uav and uav and centre >= uav_near and not cpa
         if can and not ignored:
             if dist < best:
-                j_c, best, sign_c = k, dist, sign
+                j_c, best, sign_c, climb_c = k, dist, sign, climb
             if not uav and dist < best_b:
-                j_b, best_b, sign_b = k, dist, sign
+                j_b, best_b, sign_b, climb_b = k, dist, sign, climb
     switch = j_c >= 0 and (
         not keep or (best < gp.switch_ratio * cur_dist and j_c != j_l)
     )
@@ -1035,20 +1151,26 @@ def collision_task_k(
         if cpa:  # a threatening UAV yields only to a building that is closer
             preempt = preempt and best_b < cur_dist
         if preempt:
-            j_c, sign_c = j_b, sign_b
+            j_c, sign_c, climb_c = j_b, sign_b, climb_b
             switch = True
     on = keep or switch
     j = j_c if switch else j_l
     if switch:
         latch_sign[i] = sign_c
+        latch_climb[i] = climb_c
     elif not keep:
         latch_sign[i] = 0.0
+        latch_climb[i] = False
     if not on:
         latch_id[i], latch_is_uav[i] = -1, False
         _set_identity(q_out, w_out)
         return False
     latch_id[i], latch_is_uav[i] = sens.obstacle_id[i, j], sens.is_uav[i, j]
     s = latch_sign[i]
+    if latch_climb[i]:  # over the roof: the course of the frame below, climbing
+        _course_at_gamma_k(R_a_n, v_n, 1.0, gp.climb_gamma, work, i, q_out)
+        _set3(w_out, 0.0, 0.0, 0.0)
+        return True
 
     c_n, c_a, c_dot_n = work.v[i, 0], work.v[i, 1], work.v[i, 2]
     p_o, p_o_dot = sens.p_o_n[i, j], sens.p_o_dot_n[i, j]
@@ -1104,8 +1226,8 @@ def _uav_order(tie, r0, r1, r2):
 
 @kernel_inline
 def uav_task_k(
-    gp, sens, i, dt, uav_partner, uav_direction, uav_clear, work, q_na, w_na_a,
-    q_out, w_out,
+    gp, sens, i, dt, uav_partner, uav_direction, uav_clear, building_climb, work,
+    q_na, w_na_a, q_out, w_out,
 ):  # fmt: skip
     """UAV-UAV avoidance in the vertical plane, aircraft i ([PROPOSAL], issue 13).
 
@@ -1126,7 +1248,9 @@ def uav_task_k(
       with none (the hold), the agreed direction;
     * complete once neither prediction is a threat for ``uav_hold`` seconds.
 
-    Ground avoidance, above it, still stops a descent near the floor. The rate of the
+    Ground avoidance, above it, still stops a descent near the floor; a climb over a
+    building below (``building_climb[i]``, the collision latch) is kept: descend and
+    level leave it unchanged (identity, still active). The rate of the
     factor is taken as zero (as for a residual slot); the §6.8 filter smooths it.
     Updates ``uav_partner[i]``, ``uav_direction[i]``, ``uav_clear[i]``; writes
     ``q_au``, ``w_au_u``.
@@ -1190,27 +1314,10 @@ def uav_task_k(
         c = 0.0
     else:
         c = uav_direction[i]
-    # the frame below's course, at the commanded flight-path angle (NED: up is -z)
-    x0, x1, x2 = R_a_n[0, 0], R_a_n[1, 0], R_a_n[2, 0]
-    nh = math.sqrt(x0 * x0 + x1 * x1)
-    if nh < 1e-6:  # vertical: the ground course instead
-        x0, x1 = v_n[0], v_n[1]
-        nh = max(math.sqrt(x0 * x0 + x1 * x1), 1e-12)
-    h0, h1 = x0 / nh, x1 / nh
-    gamma_des = math.asin(min(max(-x2, -1.0), 1.0))
-    if c > 0.0:
-        gamma = max(gamma_des, gp.uav_gamma)
-    elif c < 0.0:
-        gamma = min(gamma_des, -gp.uav_gamma)
-    else:
-        gamma = 0.0
-    t_n, t_a, e1, e3 = work.v[i, 0], work.v[i, 1], work.v[i, 6], work.v[i, 7]
-    cg = math.cos(gamma)
-    _set3(t_n, cg * h0, cg * h1, -math.sin(gamma))
-    mat_t_vec_k(R_a_n, t_n, t_a)  # t^a = R_n^a t^n
-    _set3(e1, 1.0, 0.0, 0.0)
-    _set3(e3, 0.0, 0.0, 1.0)
-    quat_from_two_vectors_k(e1, t_a, e3, True, _TWO_VECTORS_MIN_NORM, q_out)
+    if building_climb[i] and c <= 0.0:  # keep a climb over a building below
+        _set_identity(q_out, w_out)
+        return True
+    _course_at_gamma_k(R_a_n, v_n, c, gp.uav_gamma, work, i, q_out)
     _set3(w_out, 0.0, 0.0, 0.0)
     return True
 
@@ -1224,7 +1331,8 @@ def ground_task_k(gp, sens, i, ground_active, work, q_na, w_na_a, q_out, w_out):
 
     Activate when the predicted AGL ``AGL - max(0, v_D) t_lookahead <= h_safe`` and the
     frame below descends (``x_a^n . e3 > descend_on``); complete when it no longer
-    descends (``x_a^n . e3 <= descend_off``). AGL is ``h_D`` with Remark 2, else |h^n|.
+    descends (``x_a^n . e3 <= descend_off``) or the predicted AGL is above ``h_safe +
+    ground_release``. AGL is ``h_D`` with Remark 2, else |h^n|.
     ``ground_active[i]`` is the hysteresis (updated); writes ``q_ah``, ``w_ah_h``.
 
     Returns:
@@ -1247,7 +1355,7 @@ def ground_task_k(gp, sens, i, ground_active, work, q_na, w_na_a, q_out, w_out):
     agl_pred = agl - max(v[2], 0.0) * gp.t_lookahead  # §6.6
     descends = R_a_n[2, 0]  # x_a^n . e3
     if ground_active[i]:
-        active = descends > gp.descend_off
+        active = descends > gp.descend_off and agl_pred <= gp.h_safe + gp.ground_release
     else:
         active = agl_pred <= gp.h_safe and descends > gp.descend_on
     ground_active[i] = active
@@ -1543,22 +1651,14 @@ def detection_box(
 
 @kernel
 def _collision_loop(
-    gp, sens, latch_id, latch_is_uav, latch_sign, work, q_na, w_na_a, q, w, active
-):
+    gp, sens, latch_id, latch_is_uav, latch_sign, latch_climb, work, q_na, w_na_a, q,
+    w, active,
+):  # fmt: skip
     for i in range(sens.p_n.shape[0]):
         active[i] = collision_task_k(
-            gp,
-            sens,
-            i,
-            latch_id,
-            latch_is_uav,
-            latch_sign,
-            work,
-            q_na[i],
-            w_na_a[i],
-            q[i],
-            w[i],
-        )
+            gp, sens, i, latch_id, latch_is_uav, latch_sign, latch_climb, work,
+            q_na[i], w_na_a[i], q[i], w[i],
+        )  # fmt: skip
 
 
 def collision_task(
@@ -1586,12 +1686,14 @@ def collision_task(
     lid = _arr(latch.obstacle_id, (n,), np.int64)
     luav = _arr(latch.is_uav, (n,), np.bool_)
     lsign = _arr(latch.sign, (n,))
+    lclimb = _arr(False if latch.climb is None else latch.climb, (n,), np.bool_)
     _collision_loop(
         config.params,
         sens,
         lid,
         luav,
         lsign,
+        lclimb,
         GuidanceWork.empty(n),
         q_na,
         w_na,
@@ -1599,7 +1701,7 @@ def collision_task(
         w,
         act,
     )
-    return LayerOutput(q, w, act), CollisionLatch(lid, luav, lsign)
+    return LayerOutput(q, w, act), CollisionLatch(lid, luav, lsign, lclimb)
 
 
 @kernel

@@ -285,6 +285,9 @@ class DetectionBox:
             use ``roof_margin``, Remark 2).
         inflate: footprint inflation r_clear, metres.
         roof_margin: a building counts only if its roof is above altitude minus this, m.
+        descent_aware: descending, the altitude is that at the box's far end on the
+            current flight path (issue 13: a UAV coming down after climbing over
+            roofs saw the next roof only when it was too close to climb over it).
     """
 
     length: float = 250.0
@@ -292,6 +295,7 @@ class DetectionBox:
     half_height: float = 20.0
     inflate: float = 5.0
     roof_margin: float = 10.0
+    descent_aware: bool = False
 
     def __post_init__(self) -> None:
         if not (self.length > 0 and self.half_width > 0 and self.half_height > 0):
@@ -310,6 +314,7 @@ class DetectionBox:
             float(self.half_height),
             float(self.inflate),
             float(self.roof_margin),
+            bool(self.descent_aware),
         )
 
 
@@ -321,6 +326,7 @@ class DetectionBoxParams(NamedTuple):
     half_height: float
     inflate: float
     roof_margin: float
+    descent_aware: bool
 
 
 # --------------------------------------------------------------------------------------
@@ -875,6 +881,27 @@ def inside_building_k(m, p_n):
 
 
 @kernel
+def roof_below_k(m, qN, qE):
+    """The highest roof [m, up] of the buildings whose footprint holds (qN, qE), or
+    -inf (issue 13: the roof under an aircraft that climbed over a building is the
+    ground that the ground layer keeps h_safe from)."""
+    top = -math.inf
+    i0, i1, j0, j1, ok = _cell_range(m, qN, qE, qN, qE)
+    if not ok:
+        return top
+    for ci in range(i0, i1 + 1):
+        for cj in range(j0, j1 + 1):
+            c = ci * m.grid_nE + cj
+            for s in range(m.cell_start[c], m.cell_start[c + 1]):
+                b = m.cell_items[s]
+                if not _first_visit(m, b, ci, cj, i0, j0):
+                    continue
+                if m.tops[b] > top and _in_footprint(m, b, qN, qE):
+                    top = m.tops[b]
+    return top
+
+
+@kernel
 def _edge_point(m, e, qN, qE):
     """Clamped parameter t and squared distance from (qN, qE) to edge e."""
     dN = qN - m.ea[e, 0]
@@ -1151,6 +1178,9 @@ def detect_k(m, box, p_n, x_w_n, v_n, index, p_o_n, p_o_dot_n, distance):
     L, W, r = box.length, box.half_width, box.inflate
     qN, qE = p_n[0], p_n[1]
     h_min = -p_n[2] - box.roof_margin
+    vh = math.sqrt(v_n[0] * v_n[0] + v_n[1] * v_n[1])
+    if box.descent_aware and v_n[2] > 0.0:  # descending: the altitude at the box end
+        h_min -= v_n[2] * L / max(vh, 1.0)
     # grid cells under the box grown by r on its own axes (contains every hit)
     cN, cE = qN + 0.5 * L * uN, qE + 0.5 * L * uE
     eN = (0.5 * L + r) * abs(uN) + (W + r) * abs(wN)
