@@ -107,7 +107,8 @@ def run_lemma2(
     ``offsets_n[e]`` north of the track of env e (north = left), no wind. The waypoint
     is straight behind the cylinder, so the task keeps closing and the aircraft circles
     until the waypoint no longer lies behind the obstacle (Lemma 2)."""
-    gcfg = GuidanceConfig(paper_literal=paper_literal)
+    # Lemma 2 is the turn: buildings are not climbed over here (issue 13's option)
+    gcfg = GuidanceConfig(paper_literal=paper_literal, building_climb=False)
     if box_length is not None:
         gcfg = dataclasses.replace(gcfg, box_length=box_length)
     cfg = SimConfig(guidance=gcfg, dryden=DRYDEN_OFF, mean_wind_n=(0.0, 0.0, 0.0))

@@ -57,6 +57,8 @@ _INP_ARRAYS = tuple(f for f in GuidanceInput._fields if f not in ("dt", "roof_D"
 _GOV_ARRAYS = ("chi", "gamma", "turn", "mu_cmd", "q_prev", "init")
 _OUT_SKIP = ("layers",)
 T_A, T_B = 60, 60
+#: the latch fields the reference recorded (``climb`` came with issue 13)
+_RECORDED_LATCH = ("obstacle_id", "is_uav", "sign")
 
 
 # ---------------------------------------------------------------------------- scenarios
@@ -67,6 +69,7 @@ OLD_UAV_RULE = {
     "uav_activation": "desired",
     "detect_along": "air",
     "ground_release": math.inf,
+    "building_climb": False,
 }
 
 
@@ -138,9 +141,7 @@ def _guidance_state(d: dict, prefix: str) -> GuidanceState:
     n_res = len({k.split(".")[2] for k in d if k.startswith(f"{prefix}.residuals.")})
     return GuidanceState(
         waypoint=WaypointState(*(get(f"waypoint.{f}") for f in WaypointState._fields)),
-        collision=CollisionLatch(
-            *(get(f"collision.{f}") for f in CollisionLatch._fields)
-        ),
+        collision=CollisionLatch(*(get(f"collision.{f}") for f in _RECORDED_LATCH)),
         ground_active=get("ground_active"),
         wind_filter=filt("wind_filter"),
         residuals=tuple(
@@ -210,7 +211,7 @@ def _record(name: str, warm: int, T: int) -> dict:
         put("after.x", sim._x)
         put("after.wind_n", sim._wind_n)
         put("after.alive", sim._alive)
-        for f, v in zip(CollisionLatch._fields, sim.guidance.state.collision):
+        for f, v in zip(_RECORDED_LATCH, sim.guidance.state.collision):
             put(f"after.latch.{f}", v)
         put("after.agl", sim._sens["agl"])
     inp = sim._sens["inp"]
@@ -325,10 +326,7 @@ def test_sensing_replay(ref, name):
         sim._st.wind_n[:] = ref[f"{name}/after.wind_n"][s]
         sim._st.alive[:] = ref[f"{name}/after.alive"][s]
         latch = CollisionLatch(
-            *(
-                np.array(ref[f"{name}/after.latch.{f}"][s])
-                for f in CollisionLatch._fields
-            )
+            *(np.array(ref[f"{name}/after.latch.{f}"][s]) for f in _RECORDED_LATCH)
         )
         sim.guidance.state = st._replace(collision=latch)
         sim._sense()

@@ -9,6 +9,8 @@ Central differences with h = 1e-4 s; measured errors 1e-13 to 3e-9 rad/s; the st
 tolerance is 1e-6 rad/s.
 """
 
+import math
+
 import numpy as np
 import pytest
 from helpers_guidance import fd_rate, forced_state, make_input, run_compose
@@ -110,7 +112,7 @@ def test_eq9_through_composite_xz(remark2, sign):
 
 @pytest.mark.parametrize("remark2", [True, False])
 def test_eq13_through_composite_xy(remark2):
-    cfg = GuidanceConfig(remark2=remark2)
+    cfg = GuidanceConfig(remark2=remark2, ground_release=math.inf)
     layers = ("waypoint", "collision", "ground")
     t = 0.4
     rm, _ = _composite(layers, t - H, cfg, 1.0, ground=True)
@@ -124,7 +126,7 @@ def test_eq13_through_composite_xy(remark2):
 
 def test_eq13_corrected_literal_matches_layer_rate():
     """Corrected eq. 13 written out term by term equals the layer's rate."""
-    cfg = CFG
+    cfg = GuidanceConfig(ground_release=math.inf)  # held active above the release
     layers = ("waypoint", "collision", "ground")
     r, inp = _composite(layers, 0.4, cfg, 1.0, ground=True)
     q_ne, q_ec, q_ch = (r.q_layers[:, i] for i in range(3))

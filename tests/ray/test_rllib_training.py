@@ -23,6 +23,7 @@ from uav_subsume_env.envs.rllib import (  # noqa: E402
 from uav_subsume_env.evaluation import evaluate, load_policy  # noqa: E402
 
 LAYERS = ["waypoint", "residual", "collision", "ground", "wind"]
+DEFAULT_RESIDUAL = ["waypoint", "residual", "collision", "uav", "ground", "wind"]
 
 TINY = """
 name = "tiny_rllib"
@@ -169,7 +170,8 @@ def test_shipped_rllib_configs_build(name):
     path = Path(__file__).parents[2] / "train" / "configs" / f"{name}.toml"
     conf = build_algorithm_config(load_config(path))
     conf.validate()  # RLlib's own consistency checks (batch sizes, spaces, ...)
-    assert conf.env_config["overrides"]["layers"] == LAYERS
+    # the shipped configs train on the default layers (with the "uav" layer)
+    assert conf.env_config["overrides"]["layers"] == DEFAULT_RESIDUAL
     assert conf.num_env_runners == 2 and conf.policies.keys() == {"shared_policy"}
     assert conf.sample_timeout_s is None  # slow runners' samples are not dropped
 

@@ -14,7 +14,14 @@ from uav_subsume_env.envs.vector import UavSubsumeVecEnv  # noqa: E402
 ABOVE = ("waypoint", "collision", "ground", "residual", "wind")
 # 3 UAVs per env; the residual above the safety layers so that a nose-down action
 # really crashes some UAVs (black death), then the time limit truncates the rest.
-OV = {"n_uavs": 3, "layers": ABOVE, "time_limit": 6.5}
+# buildings are turned around, not climbed over (a climb below the residual would
+# slow uav_0's dive into the ground, which these tests need early)
+OV = {
+    "n_uavs": 3,
+    "layers": ABOVE,
+    "time_limit": 6.5,
+    "guidance_overrides": {"building_climb": False},
+}
 SEED, M, U, STEPS = 11, 2, 3, 75
 
 

@@ -249,10 +249,10 @@ class GuidanceKernelState(NamedTuple):
     wp_count, wp_index (n,) int64, arrived (n,) bool; latch_id (n,) int64,
     latch_is_uav (n,) bool, latch_sign (n,), latch_climb (n,) bool; ground_active
     (n,) bool; wind_x, wind_x_dot (n, 4), wind_init (n,) bool; res_q_prev (n, R, 4),
-    res_x, res_x_dot (n, R, 3), res_init (n, R) bool; q_prev (n, 4); w_x, w_x_dot (n, 3), w_init (n,)
-    bool; uav_partner (n,) int64, uav_direction, uav_clear (n,) (the ``"uav"``
-    layer, :class:`~uav_subsume_env.guidance.tasks.UavLatch`); work, the scratch
-    (:class:`GuidanceWork`).
+    res_x, res_x_dot (n, R, 3), res_init (n, R) bool; q_prev (n, 4); w_x, w_x_dot
+    (n, 3), w_init (n,) bool; uav_partner (n,) int64, uav_direction, uav_clear (n,)
+    (the ``"uav"`` layer, :class:`~uav_subsume_env.guidance.tasks.UavLatch`); work,
+    the scratch (:class:`GuidanceWork`).
     """
 
     waypoints_n: FloatArray

@@ -1111,6 +1111,8 @@ def collision_task_k(
         need = p_n[2] - sens.roof_D[i, k] + gp.climb_margin
         run = max(dist - V_g * gp.climb_response, 0.0)
         climb = gp.building_climb and not uav and need <= climb_reach * run
+        if gp.building_climb and not uav and need <= 0.0:
+            can = False  # already roof + climb_margin up: no threat
         if cpa and uav:  # moving obstacles: closest approach of the centres (3-D)
             f = 1.0 + gp.r_uav / max(raw, 1e-9)
             r0, r1, r2 = c0 * f, c1 * f, c2r * f
