@@ -1,8 +1,9 @@
 """Safety by construction, in numbers: residuals below vs above the safety layers.
 
 For each residual placement (``below``: ``("waypoint", "residual", "collision",
-"ground", "wind")``; ``above``: ``("waypoint", "collision", "ground", "residual",
-"wind")``) and each residual policy (``zero`` = the baseline, ``random_residual``,
+"uav", "ground", "wind")``; ``above``: ``("waypoint", "collision", "uav", "ground",
+"residual", "wind")``; the default layers with the slot below or above the safety
+layers) and each residual policy (``zero`` = the baseline, ``random_residual``,
 ``adversarial:ground``, ``adversarial:obstacle``; see
 :mod:`uav_subsume_env.evaluation.learned`), fly one episode per seed (seeds
 ``seed .. seed + N - 1``, env e of one batched
@@ -34,8 +35,8 @@ from typing import Any
 import numpy as np
 
 PLACEMENTS: dict[str, tuple[str, ...]] = {
-    "below": ("waypoint", "residual", "collision", "ground", "wind"),
-    "above": ("waypoint", "collision", "ground", "residual", "wind"),
+    "below": ("waypoint", "residual", "collision", "uav", "ground", "wind"),
+    "above": ("waypoint", "collision", "uav", "ground", "residual", "wind"),
 }
 POLICIES: tuple[str, ...] = (
     "zero",

@@ -139,7 +139,13 @@ def test_flyability_check():
 
 
 def test_engine_warns_for_an_unflyable_scenario():
+    from uav_subsume_env.envs import engine
+
+    engine._WARNED.clear()
     with pytest.warns(UserWarning, match="not flyable.*turning diameter"):
+        Engine("trap")
+    with warnings.catch_warnings():  # once per process
+        warnings.simplefilter("error")
         Engine("trap")
     with warnings.catch_warnings():
         warnings.simplefilter("error")

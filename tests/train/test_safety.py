@@ -20,7 +20,7 @@ def test_adversarial_residual_below_vs_above():
         "trap",
         seeds=2,
         policies=("zero", "adversarial:ground"),
-        overrides={"time_limit": 10.0},
+        overrides={"time_limit": 30.0},  # the baseline meets the wall at ~25 s
         verbose=False,
     )
     by = {(r.placement, r.policy): r for r in rows}
@@ -29,6 +29,7 @@ def test_adversarial_residual_below_vs_above():
     above = by[("above", "adversarial:ground")]
     assert below.ground <= by[("below", "zero")].ground
     assert below.building <= by[("below", "zero")].building
+    assert by[("below", "zero")].building == 2  # Remark 3: the baseline is trapped
     assert above.ground >= 1  # full nose-down above the ground layer: crashes
     # two seeds cannot make a Wilson-significant difference: compare counts
     assert check_property(rows, strict=True) == {

@@ -44,6 +44,9 @@ from .observation import (
 )
 from .scenario import Scenario, episode_streams, make_scenario
 
+#: flyability warnings already given in this process
+_WARNED: set[str] = set()
+
 __all__ = [
     "Engine",
     "StepEvents",
@@ -148,11 +151,13 @@ class Engine:
         if not self.flyability.flyable:
             r = self.flyability.reasons
             more = f" (and {len(r) - 1} more)" if len(r) > 1 else ""
-            warnings.warn(
+            msg = (
                 f"scenario {sc.name!r} is not flyable for this airframe at "
-                f"{sc.Vd:g} m/s: {r[0]}{more}",
-                stacklevel=3,
+                f"{sc.Vd:g} m/s: {r[0]}{more}"
             )
+            if msg not in _WARNED:  # once per process, not once per env
+                _WARNED.add(msg)
+                warnings.warn(msg, stacklevel=3)
         self.waypoints = sc.waypoint_lists(self.world, self.starts_n)  # (U, W, 3)
         W = self.waypoints.shape[1]
         self.switch_radii = sc.switch_radii(W)
