@@ -899,6 +899,15 @@ def waypoint_task_k(gp, work, i, q_na, w_na_a, p_n, v_n, p_wp_n, q_out, w_out):
 # ---------------------------------------------------------------- vertical plane
 
 
+@kernel
+def _desired_velocity_k(q_na, v_n, R_a_n):
+    """§6.5: the velocity the layers below ask for, v_des = V_g x_a^n (x_a^n the
+    first column of R_a^n, written into ``R_a_n``); returns ``(V_g, v_des)``."""
+    quat_to_matrix_k(q_na, R_a_n)
+    V_g = norm3(v_n)
+    return V_g, V_g * R_a_n[0, 0], V_g * R_a_n[1, 0], V_g * R_a_n[2, 0]
+
+
 @kernel_inline
 def _course_at_gamma_k(R_a_n, v_n, c, gamma_set, work, i, q_out):
     """The rotation q_{a,new} that turns the x axis of frame a (``R_a_n`` = R_a^n)
@@ -1055,10 +1064,7 @@ def collision_task_k(
     K = sens.p_o_n.shape[1]
     p_n, v_n = sens.p_n[i], sens.v_n[i]
     R_a_n = work.R[i, 0]
-    quat_to_matrix_k(q_na, R_a_n)
-    V_g = norm3(v_n)
-    # §6.5: v_des = V_g x_a^n, x_a^n the first column of R_a^n
-    vd0, vd1, vd2 = V_g * R_a_n[0, 0], V_g * R_a_n[1, 0], V_g * R_a_n[2, 0]
+    V_g, vd0, vd1, vd2 = _desired_velocity_k(q_na, v_n, R_a_n)
     y0, y1, y2 = _box_y_k(v_n if gp.box_ground else sens.x_w_n[i])
     l_id, l_uav = latch_id[i], latch_is_uav[i]
     climb_reach = math.tan(gp.climb_gamma) * gp.climb_safety
@@ -1263,9 +1269,7 @@ def uav_task_k(
     K = sens.p_o_n.shape[1]
     p_n, v_n = sens.p_n[i], sens.v_n[i]
     R_a_n = work.R[i, 0]
-    quat_to_matrix_k(q_na, R_a_n)
-    V_g = norm3(v_n)
-    vd0, vd1, vd2 = V_g * R_a_n[0, 0], V_g * R_a_n[1, 0], V_g * R_a_n[2, 0]
+    _, vd0, vd1, vd2 = _desired_velocity_k(q_na, v_n, R_a_n)
     T, d = gp.uav_horizon, gp.uav_miss
     on = uav_partner[i] >= 0
     partner, agreed = uav_partner[i], uav_direction[i]

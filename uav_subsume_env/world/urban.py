@@ -864,20 +864,7 @@ def _in_footprint(m, b, qN, qE):
 @kernel
 def inside_building_k(m, p_n):
     """Whether ``p_n`` is inside a building: in a footprint and below its roof."""
-    qN, qE, h = p_n[0], p_n[1], -p_n[2]
-    i0, i1, j0, j1, ok = _cell_range(m, qN, qE, qN, qE)
-    if not ok:
-        return False
-    for ci in range(i0, i1 + 1):
-        for cj in range(j0, j1 + 1):
-            c = ci * m.grid_nE + cj
-            for s in range(m.cell_start[c], m.cell_start[c + 1]):
-                b = m.cell_items[s]
-                if not _first_visit(m, b, ci, cj, i0, j0):
-                    continue
-                if h < m.tops[b] and _in_footprint(m, b, qN, qE):
-                    return True
-    return False
+    return -p_n[2] < roof_below_k(m, p_n[0], p_n[1])
 
 
 @kernel
