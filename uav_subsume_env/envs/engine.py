@@ -108,6 +108,20 @@ def engine_view(name: str, doc: str) -> property:
     return property(lambda self: getattr(self.engine, name), doc=doc)
 
 
+class EngineViews:
+    """The read-only views every front-end (``self.engine`` an :class:`Engine`)
+    gives of its engine."""
+
+    scenario = engine_view("scenario", "The resolved :class:`Scenario`.")
+    world = engine_view("world", "The :class:`UrbanMap` flown through.")
+    sim = engine_view("sim", "The engine's :class:`Simulator` (read-only use).")
+    sim_config = engine_view("sim_config", "The :class:`SimConfig` flown.")
+    airframe = engine_view("airframe", "The :class:`Airframe` flown.")
+    layers = engine_view("layers", "Guidance layer order, residual slots included.")
+    residual_slots = engine_view("residual_slots", "Names of the residual slots.")
+    layout = engine_view("layout", "The observation layout (named slices).")
+
+
 class Engine:
     """E envs of ``scenario`` with U UAVs each in one batched simulator.
 

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
 from .core import CRASH_NAMES
-from .engine import Engine, engine_view
+from .engine import Engine, EngineViews
 from .observation import REWARD_TERMS
 from .scenario import Scenario
 
@@ -24,7 +24,7 @@ __all__ = ["UavSubsumeParallelEnv", "parallel_env", "raw_env", "env"]
 FloatArray = NDArray[np.float64]
 
 
-class UavSubsumeParallelEnv(ParallelEnv):
+class UavSubsumeParallelEnv(EngineViews, ParallelEnv):
     """Fixed-wing UAV teams crossing a city under subsumption guidance.
 
     ## Description
@@ -203,15 +203,6 @@ class UavSubsumeParallelEnv(ParallelEnv):
         )
         self._was_reset = False
         self._fig = None
-
-    scenario = engine_view("scenario", "The resolved :class:`Scenario`.")
-    world = engine_view("world", "The :class:`UrbanMap` flown through.")
-    sim = engine_view("sim", "The engine's :class:`Simulator` (read-only use).")
-    sim_config = engine_view("sim_config", "The :class:`SimConfig` flown.")
-    airframe = engine_view("airframe", "The :class:`Airframe` flown.")
-    layers = engine_view("layers", "Guidance layer order, residual slots included.")
-    residual_slots = engine_view("residual_slots", "Names of the residual slots.")
-    layout = engine_view("layout", "The observation layout (named slices).")
 
     # pickling: rebuild from the constructor arguments, then restore the state
     def __getstate__(self) -> dict[str, Any]:

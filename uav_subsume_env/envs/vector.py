@@ -63,7 +63,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 from .core import CRASH_NAMES
-from .engine import Engine, check_seed, engine_view
+from .engine import Engine, EngineViews, check_seed
 from .scenario import Scenario
 
 __all__ = ["UavSubsumeVecEnv", "make_vec_env"]
@@ -71,7 +71,7 @@ __all__ = ["UavSubsumeVecEnv", "make_vec_env"]
 FloatArray = NDArray[np.float64]
 
 
-class UavSubsumeVecEnv(VecEnv):
+class UavSubsumeVecEnv(EngineViews, VecEnv):
     """M envs x U UAVs of a scenario as one SB3 ``VecEnv`` of ``M * U`` slots.
 
     Args:
@@ -124,14 +124,6 @@ class UavSubsumeVecEnv(VecEnv):
         self._was_reset = False
         self.episodes_done = 0  # real UAV episodes finished so far
         self.clipped_total = 0  # action entries clipped into the Box
-
-    scenario = engine_view("scenario", "The resolved :class:`Scenario`.")
-    world = engine_view("world", "The :class:`UrbanMap` flown through.")
-    sim = engine_view("sim", "The batched :class:`Simulator` (read-only use).")
-    sim_config = engine_view("sim_config", "The :class:`SimConfig` flown.")
-    layers = engine_view("layers", "Guidance layer order, residual slots included.")
-    residual_slots = engine_view("residual_slots", "Names of the residual slots.")
-    layout = engine_view("layout", "The observation layout (named slices).")
 
     # ------------------------------------------------------------------ seeding
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
