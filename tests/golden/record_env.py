@@ -24,7 +24,12 @@ PAPER = ("waypoint", "collision", "ground", "wind")
 def record(mode: str) -> dict[str, np.ndarray]:
     layers = PAPER[:1] + ("residual",) + PAPER[1:] if mode == "residual" else PAPER
     # issue 13's later options off too: buildings are turned around, never climbed
-    go = {"building_climb": False}
+    go = {
+        "building_climb": False,
+        "detect_speed_scaled": False,
+        "weigh_obstacles": False,
+        "residual_detect_limit": False,
+    }
     env = parallel_env(
         scenario="paper", action_mode=mode, layers=layers, guidance_overrides=go
     )

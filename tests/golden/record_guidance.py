@@ -319,7 +319,13 @@ def outputs(G, d: dict | None = None) -> dict[str, np.ndarray]:
     d = inputs() if d is None else d
     # later options pinned to what the numpy engine did (issue 13: the box along x_w)
     fields = G.GuidanceConfig.__dataclass_fields__
-    pinned = {"detect_along": "air", "ground_release": math.inf}
+    pinned = {
+        "detect_along": "air",
+        "ground_release": math.inf,
+        "detect_speed_scaled": False,
+        "weigh_obstacles": False,
+        "residual_detect_limit": False,
+    }
     pinned = {k: v for k, v in pinned.items() if k in fields}
     cfgs = {k: G.GuidanceConfig(**{**pinned, **v}) for k, v in CONFIGS.items()}
     C = cfgs["default"]

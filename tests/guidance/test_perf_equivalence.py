@@ -70,6 +70,9 @@ OLD_UAV_RULE = {
     "detect_along": "air",
     "ground_release": math.inf,
     "building_climb": False,
+    "detect_speed_scaled": False,
+    "weigh_obstacles": False,
+    "residual_detect_limit": False,
 }
 
 

@@ -237,6 +237,7 @@ class SimConfig:
             inflate=g.r_clear,
             roof_margin=self.roof_margin,
             descent_aware=g.building_climb and not g.paper_literal,
+            speed_ref=g.Vd if g.detect_speed_scaled and not g.paper_literal else 0.0,
         )
 
 
@@ -452,7 +453,7 @@ def _sense_env(cp, m, box, gks, st, sens, e):
             p_n, v_n = sens.p_n[i], sens.v_n[i]
             detect_k(
                 m, box, p_n, v_n if cp.box_ground else sens.x_w_n[i], v_n,
-                st.det_index[i], st.det_p[i], st.det_pd[i], st.det_d[i],
+                sens.Va[i], st.det_index[i], st.det_p[i], st.det_pd[i], st.det_d[i],
             )  # fmt: skip
             lb = gks.latch_id[i]
             seen = False

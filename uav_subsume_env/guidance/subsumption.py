@@ -91,6 +91,7 @@ from .tasks import (
     ground_task_k,
     make_sensors,
     residual_task_k,
+    threat_detected_k,
     uav_task_k,
     waypoint_switch_k,
     waypoint_task_k,
@@ -547,6 +548,9 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out):
         _set_identity(q_n, w_n)  # start in n: q = identity, w = 0
         p_n, v_n = sens.p_n[i], sens.v_n[i]
         L = codes.shape[0]
+        res_angle = gp.residual_max_angle
+        if _residual_warned_k(gp, codes, sens, i):  # from the first detection
+            res_angle = min(res_angle, gp.residual_detect_angle)
         for l in range(L):
             if l == 0:
                 q_na, w_na = q_n, w_n
@@ -622,6 +626,7 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out):
                     gs.res_init,
                     work,
                     residuals_i[r],
+                    res_angle,
                     q_l,
                     w_l,
                 )
@@ -664,6 +669,27 @@ def _speed_gated(codes, activity_i):
 
 
 @kernel_inline
+def _residual_warned_k(gp, codes, sens, i):
+    """``residual_detect_limit`` and a safety layer ranked above the lowest residual
+    slot detects a threat (:func:`threat_detected_k`; the collision layer's UAVs
+    count when there is no ``"uav"`` layer)."""
+    if not gp.residual_detect_limit:
+        return False
+    below, col, uav, gnd = False, False, False, False
+    for l in range(codes.shape[0]):
+        code = codes[l]
+        if code == LAYER_RESIDUAL:
+            below = True
+        elif below:
+            col = col or code == LAYER_COLLISION
+            uav = uav or code == LAYER_UAV
+            gnd = gnd or code == LAYER_GROUND
+    if not (col or uav or gnd):
+        return False
+    return threat_detected_k(gp, sens, i, col, uav or (col and not gp.uav_layer), gnd)
+
+
+@kernel_inline
 def _waypoint_out(gs, i, out):
     out.arrived[i] = gs.arrived[i]
     out.wp_index[i] = gs.wp_index[i]
@@ -681,7 +707,8 @@ def guidance_step_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, Vd_rows, 
     §1.2; not on the first step after a reset), w_nd_d through the §6.8 filter
     (``gs.w_x``) whose derivative, clipped to ``w_dot_max``, is w_nd_d_dot; the
     airspeed command ``Vd_rows[i]`` [m/s] capped at ``gp.Vd`` while a safety layer above
-    the lowest residual slot is active (``speed_subsumption``); waypoint and latch
+    the lowest residual slot is active or, with ``residual_detect_limit``, detects a
+    threat (``speed_subsumption``); waypoint and latch
     outputs.
 
     Args: as :func:`compose_k`, plus ``Vd_rows`` (n,) the desired airspeeds [m/s].
@@ -705,7 +732,8 @@ def guidance_step_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, Vd_rows, 
         for k in range(4):
             gs.q_prev[i, k] = q_nd[k]
         Vd = Vd_i
-        if gp.speed_subsumption and _speed_gated(codes, out.activity[i]):
+        gated = _speed_gated(codes, out.activity[i])
+        if gp.speed_subsumption and (gated or _residual_warned_k(gp, codes, sens, i)):
             Vd = min(Vd, gp.Vd)
         out.Vd[i] = Vd
         _waypoint_out(gs, i, out)

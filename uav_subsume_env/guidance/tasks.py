@@ -271,6 +271,27 @@ class GuidanceConfig:
     # commanded airspeed is capped at Vd (the speed the safety layers are designed
     # for; slowing down stays allowed). False: the command passes unchanged.
     speed_subsumption: bool = True
+    # ... and from the first detection, before any safety layer activates (issue 13):
+    # while a safety layer ranked above the lowest residual slot detects a threat
+    # (collision: a building in the box; uav: a UAV whose closest approach from the
+    # actual velocities comes within uav_miss inside residual_warn_time; ground: the
+    # AGL predicted over residual_warn_time at or below h_safe), each residual's
+    # rotation is clipped to residual_detect_angle and the airspeed capped at Vd.
+    # False: the cap from the activity only, the full angle until then.
+    residual_detect_limit: bool = True
+    residual_detect_angle: float = math.radians(10.0)  # [rad]
+    residual_warn_time: float = 10.0  # [s]
+    # the detection box grows with the actual airspeed, box_length x max(1, Va / Vd),
+    # so that its warning time is that of the design speed Vd for a faster aircraft
+    # (a residual's speed command, a tailwind); off with paper_literal
+    detect_speed_scaled: bool = True
+    # the collision layer weighs every closing building in the box, not only the one
+    # it latches: the turn side from the sign of sum(y_k / d_k) (the paper's sector
+    # rule for one building), and a climb over the latched one lasts until no closing
+    # building in the box is left above the climb (issue 13; refusing the climb
+    # unless every one of them fitted was measured worse in the city: 11 of 4,000
+    # flights in a building against 4); off with paper_literal
+    weigh_obstacles: bool = True
     paper_literal: bool = False
     governor: GovernorConfig = field(default_factory=GovernorConfig)
 
@@ -305,6 +326,7 @@ class GuidanceConfig:
             "w_dot_max",
             "filter_zeta",
             "residual_filter_omega",
+            "residual_warn_time",
         )
         for name in positive:
             if not getattr(self, name) > 0:
@@ -313,6 +335,11 @@ class GuidanceConfig:
                 )
         if not self.climb_gamma <= math.radians(60.0):
             raise ValueError("GuidanceConfig.climb_gamma must be in (0, 60 deg] (rad)")
+        if not 0.0 <= self.residual_detect_angle <= math.pi:
+            raise ValueError(
+                "GuidanceConfig.residual_detect_angle must be in [0, pi] rad, got "
+                f"{self.residual_detect_angle!r}"
+            )
         if not self.climb_safety <= 1.0:
             raise ValueError("GuidanceConfig.climb_safety must be in (0, 1]")
         if self.detect_along not in ("ground", "air"):
@@ -447,6 +474,11 @@ class GuidanceParams(NamedTuple):
     residual_difference: bool
     residual_filter_omega: float
     speed_subsumption: bool
+    residual_detect_limit: bool
+    residual_detect_angle: float
+    residual_warn_time: float
+    detect_speed_scaled: bool
+    weigh_obstacles: bool
     paper_literal: bool
 
 
@@ -481,6 +513,8 @@ _PARAM_FLAGS = {
     "box_ground": lambda c: c.detect_along == "ground" and not c.paper_literal,
     "filter_semi_implicit": lambda c: c.filter_method == "semi_implicit",
     "residual_difference": lambda c: c.residual_rate == "difference",
+    "detect_speed_scaled": lambda c: c.detect_speed_scaled and not c.paper_literal,
+    "weigh_obstacles": lambda c: c.weigh_obstacles and not c.paper_literal,
 }
 
 
@@ -1055,6 +1089,11 @@ def collision_task_k(
     it completes once the roof + margin is reached (or by the rules above).
     Otherwise it turns (Lemma 2).
 
+    ``weigh_obstacles``: every closing building in the box has its say, not only the
+    latched one: the turn side is the sign of ``sum(y_k / d_k)`` over them (the
+    paper's sector rule when there is one), and a climb completes only once none of
+    them is left above the climb.
+
     Updates the latch ``latch_id[i]``, ``latch_is_uav[i]``, ``latch_sign[i]``,
     ``latch_climb[i]``; writes ``q_ac``, ``w_ac_c``.
 
@@ -1068,6 +1107,9 @@ def collision_task_k(
     y0, y1, y2 = _box_y_k(v_n if gp.box_ground else sens.x_w_n[i])
     l_id, l_uav = latch_id[i], latch_is_uav[i]
     climb_reach = math.tan(gp.climb_gamma) * gp.climb_safety
+    L_box = gp.box_length * (
+        max(1.0, sens.Va[i] / gp.Vd) if gp.detect_speed_scaled else 1.0
+    )
     cpa = gp.uav_cpa
     uav_near = gp.uav_ignore_factor * gp.r_uav
 
@@ -1088,6 +1130,8 @@ def collision_task_k(
     cur_dist, centre_l = math.inf, 0.0
     j_c, best, sign_c, climb_c = -1, math.inf, 0.0, False
     j_b, best_b, sign_b, climb_b = -1, math.inf, 0.0, False
+    wy, any_high = 0.0, False  # weigh_obstacles: the closing buildings in the box
+    climb_over = False
     for m in range(-1, K):
         k = j_l if m < 0 else m
         if k < 0:
@@ -1136,19 +1180,30 @@ def collision_task_k(
             opening = t_des <= 0.0 or t_des >= h * T or m_des >= h * d
         if m < 0:
             cur_dist, centre_l = dist, centre
-            complete = opening or dist > gp.complete_range_factor * gp.box_length
-            if latch_climb[i] and need <= 0.0:  # over the roof with the margin
-                complete = True
+            complete = opening or dist > gp.complete_range_factor * L_box
+            if latch_climb[i] and need <= 0.0 and not gp.weigh_obstacles:
+                complete = True  # over the roof with the margin
+            climb_over = latch_climb[i] and need <= 0.0
             keep = not complete
             continue
         # with a building latched, UAVs only when close; with "cpa", a UAV on a
         # predicted near miss is never ignored
         ignored = keep and not l_uav and uav and centre >= uav_near and not cpa
+        if can and not uav:
+            wy += y_box / max(dist, 1.0)
+            any_high = True
         if can and not ignored:
             if dist < best:
                 j_c, best, sign_c, climb_c = k, dist, sign, climb
             if not uav and dist < best_b:
                 j_b, best_b, sign_b, climb_b = k, dist, sign, climb
+    if gp.weigh_obstacles:  # every closing building in the box has its say
+        side = -1.0 if wy < 0.0 else 1.0
+        if j_c >= 0 and not sens.is_uav[i, j_c]:
+            sign_c = side
+        sign_b = side
+        if climb_over and not any_high:  # over every roof near the path
+            keep = False
     switch = j_c >= 0 and (
         not keep or (best < gp.switch_ratio * cur_dist and j_c != j_l)
     )
@@ -1475,11 +1530,14 @@ def _clip_rotvec_k(max_angle, rotvec, out):
 
 @kernel_inline
 def residual_task_k(
-    gp, i, r, dt, res_q_prev, res_x, res_x_dot, res_init, work, rotvec, q_out, w_out
-):
+    gp, i, r, dt, res_q_prev, res_x, res_x_dot, res_init, work, rotvec, max_angle,
+    q_out, w_out,
+):  # fmt: skip
     """Residual slot r of aircraft i: an outside rotation vector ``rotvec`` (3,) [rad].
 
-    Clipped to ``residual_max_angle`` (a non-finite one counts as zero), turned into
+    Clipped to ``max_angle`` [rad] (``residual_max_angle``, or
+    ``residual_detect_angle`` once a threat is detected; a non-finite vector counts
+    as zero), turned into
     ``quat_from_rotvec``; its rate is zero, or with ``residual_difference`` the §6.8
     filtered difference ``rotvec(q_prev* (x) q) / dt`` (state ``res_*[i, r]``). A zero
     residual is inactive: the identity, bit for bit.
@@ -1488,7 +1546,7 @@ def residual_task_k(
         The layer's activity.
     """
     rv = work.v[i, 0]
-    _clip_rotvec_k(gp.residual_max_angle, rotvec, rv)
+    _clip_rotvec_k(max_angle, rotvec, rv)
     quat_from_rotvec_k(rv, q_out)
     if gp.residual_difference:
         w_raw, dq = work.v[i, 1], work.q[i, 0]
@@ -1521,6 +1579,46 @@ def residual_task_k(
     if not active:
         _set_identity(q_out, w_out)
     return active
+
+
+@kernel_inline
+def threat_detected_k(gp, sens, i, buildings, uavs, ground):
+    """A threat that a safety layer sees before it activates, aircraft i (issue 13:
+    the limit on the residuals below them starts here).
+
+    ``buildings``: a building in the detection box; ``uavs``: a UAV candidate whose
+    closest approach from the actual velocities comes within ``uav_miss`` inside
+    ``residual_warn_time`` (centres, as the ``"uav"`` layer predicts); ``ground``:
+    the AGL predicted over ``residual_warn_time`` (``AGL - max(0, v_D) T``) at or
+    below ``h_safe``.
+    """
+    p_n, v_n = sens.p_n[i], sens.v_n[i]
+    T = gp.residual_warn_time
+    if ground:
+        agl = sens.p_g_n[i, 2] - p_n[2]
+        if agl - max(v_n[2], 0.0) * T <= gp.h_safe:
+            return True
+    if not (buildings or uavs):
+        return False
+    for k in range(sens.p_o_n.shape[1]):
+        if not sens.valid[i, k]:
+            continue
+        if not sens.is_uav[i, k]:
+            if buildings and sens.in_box[i, k]:
+                return True
+            continue
+        if not uavs:
+            continue
+        p_o, v_o = sens.p_o_n[i, k], sens.p_o_dot_n[i, k]
+        r0, r1, r2 = p_o[0] - p_n[0], p_o[1] - p_n[1], p_o[2] - p_n[2]
+        f = 1.0 + gp.r_uav / max(math.sqrt(r0 * r0 + r1 * r1 + r2 * r2), 1e-9)
+        t_a, m_a = _cpa_within(
+            r0 * f, r1 * f, r2 * f, v_n[0] - v_o[0], v_n[1] - v_o[1], v_n[2] - v_o[2],
+            T,
+        )  # fmt: skip
+        if t_a > 0.0 and m_a < gp.uav_miss:
+            return True
+    return False
 
 
 # ------------------------------------------------------------------ batched wrappers
@@ -1849,6 +1947,7 @@ def _residual_loop(
             res_init,
             work,
             rotvec[i],
+            gp.residual_max_angle,
             q[i],
             w[i],
         )

@@ -288,6 +288,9 @@ class DetectionBox:
         descent_aware: descending, the altitude is that at the box's far end on the
             current flight path (issue 13: a UAV coming down after climbing over
             roofs saw the next roof only when it was too close to climb over it).
+        speed_ref: m/s; when > 0 the box length is ``length x max(1, Va /
+            speed_ref)`` for an aircraft at airspeed Va (the warning time of the
+            design speed kept for a faster one; issue 13). 0: a fixed length.
     """
 
     length: float = 250.0
@@ -296,6 +299,7 @@ class DetectionBox:
     inflate: float = 5.0
     roof_margin: float = 10.0
     descent_aware: bool = False
+    speed_ref: float = 0.0
 
     def __post_init__(self) -> None:
         if not (self.length > 0 and self.half_width > 0 and self.half_height > 0):
@@ -304,6 +308,10 @@ class DetectionBox:
             )
         if self.inflate < 0:
             raise ValueError("DetectionBox: inflate must be >= 0")
+        if not (math.isfinite(self.speed_ref) and self.speed_ref >= 0):
+            raise ValueError(
+                f"DetectionBox: speed_ref must be >= 0 m/s, got {self.speed_ref!r}"
+            )
 
     @property
     def params(self) -> DetectionBoxParams:
@@ -315,6 +323,7 @@ class DetectionBox:
             float(self.inflate),
             float(self.roof_margin),
             bool(self.descent_aware),
+            float(self.speed_ref),
         )
 
 
@@ -327,6 +336,7 @@ class DetectionBoxParams(NamedTuple):
     inflate: float
     roof_margin: float
     descent_aware: bool
+    speed_ref: float
 
 
 # --------------------------------------------------------------------------------------
@@ -558,6 +568,7 @@ class MapArrays(NamedTuple):
     cell_start: IntArray  # (grid_nN * grid_nE + 1,)
     cell_items: IntArray  # (sum of cell counts,) building indices
     b_cells: IntArray  # (B, 4) [i0, j0, i1, j1]
+    cell_top: FloatArray  # (grid_nN * grid_nE,) highest roof listed in the cell (-inf)
 
 
 def _grid_geometry(bbox: FloatArray) -> tuple[FloatArray, float, int, int]:
@@ -645,6 +656,7 @@ def _pack(buildings: Sequence[Building], ground: HeightField | None) -> MapArray
             for cj in range(j0, j1 + 1):
                 members[ci * nE + cj].append(b)
     counts = np.array([len(c) for c in members], dtype=np.int64)
+    cell_top = np.array([max((tops[b] for b in c), default=-np.inf) for c in members])
     cell_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     items = [b for c in members for b in c]
     if ground is None:
@@ -680,6 +692,7 @@ def _pack(buildings: Sequence[Building], ground: HeightField | None) -> MapArray
         cell_start=_frozen(cell_start, np.int64),
         cell_items=_frozen(items, np.int64),
         b_cells=_frozen(b_cells, np.int64),
+        cell_top=_frozen(cell_top),
     )
 
 
@@ -957,34 +970,98 @@ def _bbox_d2(m, b, qN, qE):
     return dN * dN + dE * dE
 
 
+# Nearest-building searches visit the grid in square rings of cells around the query
+# (ring r: the cells at Chebyshev distance r from the query's cell) and stop once no
+# building outside the rings seen can come closer: a building none of whose cells is
+# in the square of radius r lies farther than the square's edge (issue 14: the cost
+# follows the buildings near the aircraft, not the map's size).
+
+
+@kernel
+def _ring_start(m, qN, qE):
+    """The query's cell (ci, cj), unclipped, and the first ring that meets the grid."""
+    g = m.grid_cell
+    ci = int(math.floor(max(min((qN - m.grid_origin[0]) / g, 1e15), -1e15)))
+    cj = int(math.floor(max(min((qE - m.grid_origin[1]) / g, 1e15), -1e15)))
+    r0 = max(0, ci - (m.grid_nN - 1), -ci, cj - (m.grid_nE - 1), -cj)
+    return ci, cj, r0
+
+
+@kernel
+def _ring_row(m, ci, cj, r, i):
+    """The columns of grid row i in ring r around (ci, cj): ``range(ja, jb + 1, st)``
+    (the whole clipped row on the ring's first and last rows, else its two ends;
+    columns outside the grid still to be skipped)."""
+    if i == ci - r or i == ci + r:
+        return max(cj - r, 0), min(cj + r, m.grid_nE - 1), 1
+    return cj - r, cj + r, 2 * r
+
+
+@kernel
+def _ring_done(m, qN, qE, ci, cj, r, best_d2):
+    """After rings 0..r: the grid is covered, or nothing outside can reach
+    ``best_d2`` (squared horizontal distance, with the tie tolerance)."""
+    if (
+        ci - r <= 0
+        and ci + r >= m.grid_nN - 1
+        and cj - r <= 0
+        and cj + r >= m.grid_nE - 1
+    ):
+        return True
+    g, oN, oE = m.grid_cell, m.grid_origin[0], m.grid_origin[1]
+    lb = min(
+        qN - (oN + (ci - r) * g),
+        oN + (ci + r + 1) * g - qN,
+        qE - (oE + (cj - r) * g),
+        oE + (cj + r + 1) * g - qE,
+    )
+    return lb > 0.0 and lb * lb > best_d2 * (1.0 + 1e-8) + 1e-9
+
+
 @kernel
 def _nearest_wall(m, qN, qE, h_min):
     """Closest wall over the buildings whose roof is above ``h_min``.
 
     Returns (d2, b, e, t): squared horizontal distance (inf if none), building (-1),
     edge (-1 for a circle) and the edge parameter. On ties, polygons come before
-    circles, then the lower index wins (the order of the numpy engine's argmin over
-    [all edges, all circles]).
+    circles, then the lower index (building, then edge) wins (the order of the numpy
+    engine's argmin over [all edges, all circles]), whatever the visiting order.
     """
     best, bb, be, bt = math.inf, -1, -1, 0.0
     circ = False
-    for b in range(m.n_buildings):
-        if not (m.tops[b] > h_min):
-            continue
-        if _bbox_d2(m, b, qN, qE) > best * (1.0 + 1e-8) + 1e-9:
-            continue  # cannot come closer, nor tie
-        if m.is_circle[b]:
-            rN = qN - m.circle[b, 0]
-            rE = qE - m.circle[b, 1]
-            dc = math.sqrt(rN * rN + rE * rE)
-            dd = (dc - m.circle[b, 2]) * (dc - m.circle[b, 2])
-            if dd < best:
-                best, bb, be, circ = dd, b, -1, True
-        else:
-            for e in range(m.edge_start[b], m.edge_start[b + 1]):
-                t, d2 = _edge_point(m, e, qN, qE)
-                if d2 < best or (d2 == best and circ):
-                    best, bb, be, bt, circ = d2, b, e, t, False
+    if m.n_buildings == 0:
+        return best, bb, be, bt
+    ci, cj, r = _ring_start(m, qN, qE)
+    while True:
+        for i in range(max(ci - r, 0), min(ci + r, m.grid_nN - 1) + 1):
+            ja, jb, st = _ring_row(m, ci, cj, r, i)
+            for j in range(ja, jb + 1, st):
+                c = i * m.grid_nE + j
+                if j < 0 or j >= m.grid_nE or not (m.cell_top[c] > h_min):
+                    continue
+                for s in range(m.cell_start[c], m.cell_start[c + 1]):
+                    b = m.cell_items[s]
+                    if not (m.tops[b] > h_min):
+                        continue
+                    if _bbox_d2(m, b, qN, qE) > best * (1.0 + 1e-8) + 1e-9:
+                        continue  # cannot come closer, nor tie
+                    if m.is_circle[b]:
+                        rN = qN - m.circle[b, 0]
+                        rE = qE - m.circle[b, 1]
+                        dc = math.sqrt(rN * rN + rE * rE)
+                        dd = (dc - m.circle[b, 2]) * (dc - m.circle[b, 2])
+                        if dd < best or (dd == best and circ and b < bb):
+                            best, bb, be, bt, circ = dd, b, -1, 0.0, True
+                    else:
+                        for e in range(m.edge_start[b], m.edge_start[b + 1]):
+                            t, d2 = _edge_point(m, e, qN, qE)
+                            if d2 < best or (
+                                d2 == best and (circ or b < bb or (b == bb and e < be))
+                            ):
+                                best, bb, be, bt, circ = d2, b, e, t, False
+        if _ring_done(m, qN, qE, ci, cj, r, best):
+            break
+        r += 1
     return best, bb, be, bt
 
 
@@ -1047,18 +1124,30 @@ def building_distance_3d_k(m, p_n):
         return math.inf, -1
     qN, qE, h = p_n[0], p_n[1], -p_n[2]
     best, bb = math.inf, -1
-    for b in range(m.n_buildings):
-        dz = max(h - m.tops[b], 0.0)
-        lb = math.hypot(math.sqrt(_bbox_d2(m, b, qN, qE)), dz)
-        if lb > best * (1.0 + 1e-8) + 1e-9:
-            continue  # cannot come closer, nor tie
-        if _in_footprint(m, b, qN, qE):
-            dh = 0.0
-        else:
-            dh = _building_point(m, b, qN, qE, 0.0, 0.0)[0]
-        d3 = math.hypot(dh, dz)
-        if d3 < best:
-            best, bb = d3, b
+    ci, cj, r = _ring_start(m, qN, qE)
+    while True:  # the rings of _nearest_wall; the horizontal distance bounds the 3-D
+        for i in range(max(ci - r, 0), min(ci + r, m.grid_nN - 1) + 1):
+            ja, jb, st = _ring_row(m, ci, cj, r, i)
+            for j in range(ja, jb + 1, st):
+                if j < 0 or j >= m.grid_nE:
+                    continue
+                c = i * m.grid_nE + j
+                for s in range(m.cell_start[c], m.cell_start[c + 1]):
+                    b = m.cell_items[s]
+                    dz = max(h - m.tops[b], 0.0)
+                    lb = math.hypot(math.sqrt(_bbox_d2(m, b, qN, qE)), dz)
+                    if lb > best * (1.0 + 1e-8) + 1e-9:
+                        continue  # cannot come closer, nor tie
+                    if _in_footprint(m, b, qN, qE):
+                        dh = 0.0
+                    else:
+                        dh = _building_point(m, b, qN, qE, 0.0, 0.0)[0]
+                    d3 = math.hypot(dh, dz)
+                    if d3 < best or (d3 == best and b < bb):
+                        best, bb = d3, b
+        if _ring_done(m, qN, qE, ci, cj, r, best * best):
+            break
+        r += 1
     if bb < 0:
         bb = 0  # all infinite (as numpy's argmin)
     return best, bb
@@ -1123,7 +1212,7 @@ def _circle_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
 
 
 @kernel
-def detect_k(m, box, p_n, x_w_n, v_n, index, p_o_n, p_o_dot_n, distance):
+def detect_k(m, box, p_n, x_w_n, v_n, Va, index, p_o_n, p_o_dot_n, distance):
     """Buildings in the detection box of one aircraft (§6.4), the K closest first.
 
     The box footprint is the rectangle from p of length L along the horizontal
@@ -1133,7 +1222,8 @@ def detect_k(m, box, p_n, x_w_n, v_n, index, p_o_n, p_o_dot_n, distance):
 
     Args:
         m: ``MapArrays``; box: ``DetectionBoxParams``; p_n, x_w_n, v_n: (3,) (zeros
-            for ``v_n`` without velocities).
+            for ``v_n`` without velocities); Va: airspeed [m/s] (the box length
+            with ``box.speed_ref``).
         index: (K,) out, building index, -1 for padding; p_o_n: (K, 3) out, closest
             wall point at the aircraft's altitude (``p_n`` for padding); p_o_dot_n:
             (K, 3) out, its sliding velocity (``[0, 0, v_D]`` for padding); distance:
@@ -1163,6 +1253,8 @@ def detect_k(m, box, p_n, x_w_n, v_n, index, p_o_n, p_o_dot_n, distance):
         uN, uE = 1.0, 0.0
     wN, wE = -uE, uN
     L, W, r = box.length, box.half_width, box.inflate
+    if box.speed_ref > 0.0:
+        L *= max(1.0, Va / box.speed_ref)
     qN, qE = p_n[0], p_n[1]
     h_min = -p_n[2] - box.roof_margin
     vh = math.sqrt(v_n[0] * v_n[0] + v_n[1] * v_n[1])
@@ -1593,10 +1685,10 @@ def _wall_clearance_loop(m, p, out):
 
 
 @kernel
-def _detect_loop(m, box, p, x_w, v, index, p_o, p_o_dot, dist, count):
+def _detect_loop(m, box, p, x_w, v, Va, index, p_o, p_o_dot, dist, count):
     for k in range(p.shape[0]):
         count[k] = detect_k(
-            m, box, p[k], x_w[k], v[k], index[k], p_o[k], p_o_dot[k], dist[k]
+            m, box, p[k], x_w[k], v[k], Va[k], index[k], p_o[k], p_o_dot[k], dist[k]
         )
 
 
@@ -1912,6 +2004,7 @@ class UrbanMap:
         box: DetectionBox | None = None,
         v_n: ArrayLike | None = None,
         k: int = 4,
+        Va: ArrayLike | None = None,
     ) -> BuildingDetection:
         """Buildings in each aircraft's detection box (PHYSICS.md §6.4), closest first.
 
@@ -1929,6 +2022,8 @@ class UrbanMap:
             box: the ``DetectionBox`` (default dimensions if ``None``).
             v_n: (..., 3) ground velocities, NED m/s, for ``p_o_dot_n``.
             k: number of candidates returned per aircraft (K).
+            Va: (...) airspeeds [m/s] for a box with ``speed_ref`` (default: the
+                design speed, the plain length).
 
         Returns:
             ``BuildingDetection`` with ``(..., K)`` arrays sorted by distance.
@@ -1942,8 +2037,14 @@ class UrbanMap:
         p_o, p_o_dot = np.empty((n, k, 3)), np.empty((n, k, 3))
         dist = np.empty((n, k))
         count = np.empty(n, dtype=np.int64)
+        if Va is None:
+            va = np.full(n, box.speed_ref)
+        else:
+            va = np.array(np.broadcast_to(np.asarray(Va, np.float64), lead)).reshape(n)
+            if not np.all(np.isfinite(va)):
+                raise ValueError("UrbanMap.detect: Va must be finite")
         _detect_loop(
-            self._arrays, box.params, p, xw, v, index, p_o, p_o_dot, dist, count
+            self._arrays, box.params, p, xw, v, va, index, p_o, p_o_dot, dist, count
         )
         return BuildingDetection(
             index.reshape(*lead, k),

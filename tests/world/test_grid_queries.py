@@ -1,0 +1,127 @@
+"""The nearest-building queries search the grid in rings around the aircraft (issue
+14); they must give the very answer of the search over every building, ties and
+far-away points included."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numba import njit
+
+from uav_subsume_env.world.layouts import paper_layout, procedural_city
+from uav_subsume_env.world.urban import (
+    Box,
+    Cylinder,
+    Polygon,
+    UrbanMap,
+    _bbox_d2,
+    _building_point,
+    _edge_point,
+    _in_footprint,
+    _nearest_wall,
+    building_distance_3d_k,
+    wall_clearance_k,
+)
+
+
+@njit(cache=False)
+def _brute_wall(m, qN, qE, h_min):
+    """The search over every building, in index order (the reference)."""
+    best, bb, be, circ = math.inf, -1, -1, False
+    for b in range(m.n_buildings):
+        if not (m.tops[b] > h_min):
+            continue
+        if m.is_circle[b]:
+            rN, rE = qN - m.circle[b, 0], qE - m.circle[b, 1]
+            dd = (math.sqrt(rN * rN + rE * rE) - m.circle[b, 2]) ** 2
+            if dd < best:
+                best, bb, be, circ = dd, b, -1, True
+        else:
+            for e in range(m.edge_start[b], m.edge_start[b + 1]):
+                _, d2 = _edge_point(m, e, qN, qE)
+                if d2 < best or (d2 == best and circ):
+                    best, bb, be, circ = d2, b, e, False
+    return best, bb, be
+
+
+@njit(cache=False)
+def _brute_3d(m, p):
+    best, bb = math.inf, -1
+    for b in range(m.n_buildings):
+        dz = max(-p[2] - m.tops[b], 0.0)
+        if _in_footprint(m, b, p[0], p[1]):
+            dh = 0.0
+        else:
+            dh = _building_point(m, b, p[0], p[1], 0.0, 0.0)[0]
+        d3 = math.hypot(dh, dz)
+        if d3 < best:
+            best, bb = d3, b
+    return best, max(bb, 0)
+
+
+@njit(cache=False)
+def _ring_wall(m, qN, qE, h_min):
+    d2, b, e, _ = _nearest_wall(m, qN, qE, h_min)
+    return d2, b, e
+
+
+def _maps():
+    mixed = UrbanMap(
+        [
+            Box([0.0, 0.0], [20.0, 10.0], 60.0, yaw=0.3),
+            Box([0.0, 60.0], [20.0, 10.0], 60.0),  # a twin: ties on the axis
+            Cylinder([80.0, 30.0], 15.0, 90.0),
+            Cylinder([-80.0, 30.0], 15.0, 90.0),
+            Polygon([[150, 0], [250, 0], [250, 100], [200, 40], [150, 100]], 120.0),
+            Box([600.0, -400.0], [300.0, 5.0], 30.0),  # long and thin: many cells
+        ]
+    )
+    return {
+        "paper": paper_layout(),
+        "city": procedural_city(rng=3),
+        "mixed": mixed,
+    }
+
+
+@pytest.mark.parametrize("name", ["paper", "city", "mixed"])
+def test_ring_search_is_the_full_search(name):
+    w = _maps()[name]
+    m = w.arrays
+    b = w.bounds()
+    rng = np.random.default_rng(7)
+    lo, hi = b[0] - 300.0, b[1] + 300.0
+    pts = np.column_stack(
+        [rng.uniform(lo[0], hi[0], 3000), rng.uniform(lo[1], hi[1], 3000)]
+    )
+    # far away, on cell corners, exactly between the twins
+    g = m.grid_cell
+    pts = np.vstack(
+        [
+            pts,
+            [[1e5, -1e5], [-3e4, 2e3], [0.0, 30.0], [0.0, 30.000000001]],
+            m.grid_origin + g * rng.integers(-3, 30, (200, 2)),
+        ]
+    )
+    heights = (-1.0, 25.0, 70.0, 100.0, 500.0)
+    for qN, qE in pts:
+        for h in heights:
+            assert _ring_wall(m, qN, qE, h) == _brute_wall(m, qN, qE, h)
+            p = np.array([qN, qE, -h])
+            assert building_distance_3d_k(m, p) == _brute_3d(m, p)
+    # and the public query built on it
+    p = np.column_stack([pts[:50], np.full(50, -40.0)])
+    for k in range(50):
+        d2, _, _ = _brute_wall(m, p[k, 0], p[k, 1], 40.0)
+        ref = math.sqrt(d2)
+        got = wall_clearance_k(m, p[k])
+        assert abs(got) == ref
+
+
+def test_bbox_helper_is_a_lower_bound():
+    w = _maps()["mixed"]
+    m = w.arrays
+    for b in range(w.n_buildings):
+        d = _building_point(m, b, 500.0, 500.0, 0.0, 0.0)[0]
+        assert math.sqrt(_bbox_d2(m, b, 500.0, 500.0)) <= d + 1e-9
