@@ -257,6 +257,7 @@ def compare(
         "episodes": int(episodes),
         "seed": int(seed),
         "overrides": kw["overrides"],
+        "provenance": res_c.config.get("provenance"),
         "wall_s": {"baseline": res_b.wall_time, "candidate": res_c.wall_time},
         "rates": [asdict(r) for r in rates],
         "continuous": [asdict(d) for d in diffs],

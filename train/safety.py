@@ -252,6 +252,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(table)
     print("property (95 %, Newcombe/Wilson):", prop, " by counts:", strict)
     if args.out:
+        from uav_subsume_env.envs.scenario import make_scenario
+        from uav_subsume_env.provenance import provenance, scenario_record
+
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "safety.txt").write_text(
@@ -261,6 +264,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             json.dumps(
                 {
                     "config": vars(args),
+                    "overrides": ov,
+                    "provenance": provenance(
+                        scenarios={
+                            pl: scenario_record(
+                                make_scenario(
+                                    args.scenario, **ov, layers=PLACEMENTS[pl]
+                                )
+                            )
+                            for pl in args.placements
+                        }
+                    ),
                     "rows": [asdict(r) for r in rows],
                     "property": prop,
                     "property_by_counts": strict,

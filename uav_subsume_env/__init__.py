@@ -12,8 +12,7 @@ matplotlib load lazily where they are used. Public API::
 The baseline policy is :class:`uav_subsume_env.agents.SubsumptionPolicy`.
 """
 
-__version__ = "0.1.0"
-
+from ._version import __version__
 from .envs import (
     GYM_IDS,
     SCENARIOS,
@@ -63,3 +62,32 @@ def register_gym_ids() -> None:
 
 
 register_gym_ids()
+
+#: Subpackages and modules loaded on first attribute access (PEP 562), so that
+#: ``import uav_subsume_env`` then ``uav_subsume_env.evaluation.evaluate(...)`` works
+#: without importing matplotlib or torch up front.
+_SUBMODULES = (
+    "agents",
+    "cli",
+    "demo",
+    "dynamics",
+    "envs",
+    "evaluation",
+    "guidance",
+    "overrides",
+    "rotations",
+    "testing",
+    "world",
+)
+
+
+def __getattr__(name: str):
+    if name in _SUBMODULES:
+        import importlib
+
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_SUBMODULES))

@@ -329,7 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fly EPISODES seeded episodes (seeds SEED, SEED+1, ...) of a "
         "scenario with a policy in parallel worker processes; write summary.json, "
         "uavs.csv and episodes.csv to --out and print success and collision rates "
-        "(95%% Wilson intervals) and the closest approaches. The seed drives the "
+        "(95 % Wilson intervals) and the closest approaches. The seed drives the "
         "turbulence and, with --jitter, the start jitter.",
     )
     _add_run_arguments(p_eval)

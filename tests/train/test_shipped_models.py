@@ -15,16 +15,16 @@ MODELS = Path(__file__).resolve().parents[2] / "docs" / "results" / "rl" / "mode
 
 
 def test_trap_model_escapes_where_the_baseline_crashes():
-    # the baseline hits the pocket's wall at ~25 s; the residual turns away
-    kw = dict(
-        episodes=1, seed=0, workers=1, progress=False, overrides={"time_limit": 30.0}
-    )
-    base = evaluate("trap", "baseline", **kw)
+    # the baseline hits the pocket's wall at ~25 s; the residual turns away and
+    # reaches the waypoint (~50 s; with the residual clipped to 10 deg from the first
+    # detection it passes the pocket at ~50 m, no longer ~220 m)
+    kw = dict(episodes=1, seed=0, workers=1, progress=False)
+    base = evaluate("trap", "baseline", **kw, overrides={"time_limit": 30.0})
     learned = evaluate("trap", f"sb3:{MODELS / 'trap_escape_ppo.zip'}", **kw)
     (b,) = base.episodes[0].uavs
     (m,) = learned.episodes[0].uavs
     assert b.collided and b.collision_kind == "building"
-    assert not m.collided and m.min_wall_clearance > 100.0
+    assert m.reached and not m.collided and m.min_wall_clearance > 20.0
 
 
 def test_fast_model_flies_faster_than_the_baseline():

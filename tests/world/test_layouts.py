@@ -199,3 +199,80 @@ def test_geojson_missing_height():
     assert m.tops[0] == pytest.approx(9.0)
     with pytest.raises(ValueError, match="FeatureCollection"):
         load_geojson({"type": "Point", "coordinates": [0, 0]})
+
+
+def _square(lon=0.0, lat=0.0, d=1e-4):
+    return [[lon, lat], [lon + d, lat], [lon + d, lat + d], [lon, lat + d], [lon, lat]]
+
+
+def _fc(*rings, height=10.0, crs=None):
+    gj = {
+        "type": "FeatureCollection",
+        "features": [
+            {
+                "type": "Feature",
+                "id": f"b{k}",
+                "properties": {"height": height},
+                "geometry": {"type": "Polygon", "coordinates": [r]},
+            }
+            for k, r in enumerate(rings)
+        ],
+    }
+    if crs is not None:
+        gj["crs"] = {"type": "name", "properties": {"name": crs}}
+    return gj
+
+
+def test_geojson_one_line_errors():
+    def err(gj, **kw) -> str:
+        with pytest.raises(ValueError) as e:
+            load_geojson(gj, **kw)
+        msg = str(e.value)
+        assert "\n" not in msg
+        return msg
+
+    # no usable footprint: only points, or only slivers
+    points = {
+        "type": "FeatureCollection",
+        "features": [{"type": "Feature", "geometry": {"type": "Point",
+                                                      "coordinates": [0, 0]}}],
+    }  # fmt: skip
+    assert "no usable building footprint" in err(points)
+    assert "no usable building footprint" in err(_fc(_square(d=1e-7)))
+    # a CRS it cannot read, and metres given as degrees
+    assert "EPSG:3857" in err(_fc(_square(), crs="EPSG:3857"))
+    assert "lon/lat range" in err(_fc(_square(lon=5e5, lat=4e6, d=10.0)))
+    wgs = load_geojson(_fc(_square(), crs="urn:ogc:def:crs:OGC:1.3:CRS84"))
+    assert wgs.n_buildings == 1
+    # the same metres with projected=True load (the crs member is then ignored)
+    m = load_geojson(_fc(_square(lon=5e5, lat=4e6, d=10.0), crs="EPSG:3857"),
+                     projected=True)  # fmt: skip
+    assert m.n_buildings == 1
+    # a self-intersecting footprint: named, skipped, or its convex hull
+    bow = [[0, 0], [3e-4, 2e-4], [3e-4, 0], [0, 1e-4], [0, 0]]  # lobes of unequal area
+    assert "b1" in err(_fc(_square(lon=1e-3), bow)) and "self-intersects" in err(
+        _fc(bow)
+    )
+    assert load_geojson(_fc(_square(lon=1e-3), bow), invalid="skip").n_buildings == 1
+    hull = load_geojson(_fc(bow), invalid="hull", origin_latlon=(0.0, 0.0))
+    assert len(hull.footprint(0)) == 4  # the bow tie's square hull
+    assert "invalid" in err(_fc(bow), invalid="mend")
+
+
+def test_manhattan_ships_with_its_attribution():
+    from uav_subsume_env.envs.scenario import make_scenario
+    from uav_subsume_env.world import manhattan_geojson_path
+
+    readme = manhattan_geojson_path().parent.joinpath("README.md").read_text()
+    assert "(c) OpenStreetMap contributors, ODbL" in readme
+    sc = make_scenario("manhattan")
+    w = sc.build_world()
+    assert w.n_buildings == 1239 and w.name == "manhattan"
+    tops = np.asarray(w.tops)
+    assert tops.min() >= 3.0 and tops.max() == pytest.approx(160.0)
+    starts, _ = sc.nominal_starts(w)
+    h = -starts[:, 2]
+    assert (tops > h.min()).any() and (tops < h.min()).any()  # below and above
+    assert sc.flyability(w).flyable
+    with pytest.raises(ValueError, match="n_uavs"):
+        make_scenario("manhattan", n_uavs=0)

@@ -21,6 +21,8 @@ name           what
 ``city_single``   the procedural city with one UAV.
 ``trap``       the Remark 3 pocket (one UAV flying into a U of buildings).
 ``geojson``    the bundled example GeoJSON city, 4 UAVs crossing it.
+``manhattan``  1,239 real buildings of Manhattan's Upper East Side (OpenStreetMap,
+               ODbL), ``n_uavs`` (default 8) crossing it west to east at 100 / 130 m.
 =============  =================================================================
 
 Register your own with :func:`register_scenario` (a :class:`Scenario` or a factory) and
@@ -91,6 +93,26 @@ def _geojson(**kw: Any):
     return load_geojson(source, **kw)
 
 
+#: Footprints of the Manhattan file with neither a height nor a levels tag (7 of
+#: 1,239) get this height [m] (the district's median roof is 17.6 m).
+MANHATTAN_DEFAULT_HEIGHT = 20.0
+
+
+def _manhattan(**kw: Any):
+    from uav_subsume_env.world import load_geojson, manhattan_geojson_path
+
+    kw.setdefault("default_height", MANHATTAN_DEFAULT_HEIGHT)
+    kw.setdefault("invalid", "hull")  # one footprint of the file self-intersects
+    return load_geojson(manhattan_geojson_path(), name="manhattan", **kw)
+
+
+def _is_integer(v: Any) -> bool:
+    """An integral number (not a bool, not a string): 3, 3.0, np.int64(3)."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.number)):
+        return False
+    return math.isfinite(v) and int(v) == v
+
+
 def _empty(**kw: Any):
     from uav_subsume_env.world import UrbanMap
 
@@ -103,6 +125,7 @@ LAYOUTS: dict[str, Callable[..., Any]] = {
     "procedural": _procedural,
     "trap": _trap,
     "geojson": _geojson,
+    "manhattan": _manhattan,
     "empty": _empty,
 }
 
@@ -288,9 +311,13 @@ class Scenario:
                 ) from None
         if not isinstance(self.rewards, RewardConfig):
             raise ValueError("Scenario.rewards must be a RewardConfig or a dict")
-        if isinstance(self.n_uavs, bool) or int(self.n_uavs) != self.n_uavs:
+        if not _is_integer(self.n_uavs):
             raise ValueError(f"Scenario.n_uavs must be an integer, got {self.n_uavs!r}")
         s(self, "n_uavs", int(self.n_uavs))
+        for f in dataclasses.fields(self):  # a bool field takes a bool, nothing else
+            v = getattr(self, f.name)
+            if f.type in ("bool", bool) and not isinstance(v, (bool, np.bool_)):
+                raise ValueError(f"Scenario.{f.name} must be true or false, got {v!r}")
         if not 1 <= self.n_uavs <= 1000:
             raise ValueError(f"Scenario.n_uavs must be in [1, 1000], got {self.n_uavs}")
         starts = _points(self.starts, "Scenario.starts")
@@ -362,7 +389,10 @@ class Scenario:
                 "Scenario.mean_wind_n must be 3 finite numbers [m/s] (NED)"
             )
         s(self, "mean_wind_n", tuple(float(v) for v in w))
-        j = np.asarray(self.start_jitter, dtype=np.float64)
+        try:
+            j = np.asarray(self.start_jitter, dtype=np.float64)
+        except (TypeError, ValueError):
+            j = np.full(1, np.nan)
         if j.shape != (3,) or not np.isfinite(j).all() or np.any(j < 0):
             raise ValueError(
                 "Scenario.start_jitter must be (position m, altitude m, heading rad), "
@@ -391,7 +421,7 @@ class Scenario:
             )
         for name in ("n_neighbours", "detect_k", "uav_k"):
             v = getattr(self, name)
-            if isinstance(v, bool) or int(v) != v or v < 0:
+            if not _is_integer(v) or v < 0:
                 raise ValueError(f"Scenario.{name} must be an integer >= 0, got {v!r}")
             s(self, name, int(v))
         if self.detect_k < 1 or self.uav_k < 1:
@@ -402,9 +432,12 @@ class Scenario:
                 f"{list(_OBS_DTYPES)}"
             )
         if self.max_cycles is not None and (
-            int(self.max_cycles) != self.max_cycles or self.max_cycles < 1
+            not _is_integer(self.max_cycles) or self.max_cycles < 1
         ):
-            raise ValueError("Scenario.max_cycles must be None or an integer >= 1")
+            raise ValueError(
+                "Scenario.max_cycles must be None or an integer >= 1, got "
+                f"{self.max_cycles!r}"
+            )
         _ = self.guidance_config  # validates the guidance overrides
         _ = self.airframe_config  # validates the airframe
 
@@ -774,7 +807,7 @@ def _paper_single() -> Scenario:
 
 
 def _city(n_uavs: int = 8, seed: int = 0, **overrides: Any) -> Scenario:
-    if isinstance(n_uavs, bool) or int(n_uavs) != n_uavs or not 1 <= n_uavs <= 50:
+    if not _is_integer(n_uavs) or not 1 <= n_uavs <= 50:
         raise ValueError(f"city: n_uavs must be an integer in [1, 50], got {n_uavs!r}")
     lk = dict(overrides.pop("layout_kwargs", {}) or {})
     lk.setdefault("rng", int(seed))
@@ -787,17 +820,40 @@ def _city(n_uavs: int = 8, seed: int = 0, **overrides: Any) -> Scenario:
         start_jitter=(10.0, 5.0, math.radians(3.0)),
     )
     sc = sc.replace(**overrides) if overrides else sc
-    if "box_length" not in sc.guidance_overrides:
-        # issue 13: a detection box long enough to climb over the tallest roof of
-        # the flight band (the streets are narrower than the turning diameter),
-        # laid along the ground track: in the 10 m/s crosswind the air velocity is
-        # 11 deg off it, the far end of a 440 m box 85 m to the side
-        fly = sc.flyability()
-        if not fly.flyable and math.isfinite(fly.climb_box_length):
-            L = max(250.0, 10.0 * math.ceil(fly.climb_box_length / 10.0))
-            go = {"detect_along": "ground", **sc.guidance_overrides, "box_length": L}
-            sc = sc.replace(guidance_overrides=go)
+    return _flyable_box(sc)
+
+
+def _flyable_box(sc: Scenario) -> Scenario:
+    """Issue 13: a detection box long enough to climb over the tallest roof of the
+    flight band (city streets are narrower than the turning diameter), laid along
+    the ground track (in the 10 m/s crosswind the air velocity is 11 deg off it, the
+    far end of a 440 m box 85 m to the side); unless the overrides set a box."""
+    if "box_length" in sc.guidance_overrides:
+        return sc
+    fly = sc.flyability()
+    if not fly.flyable and math.isfinite(fly.climb_box_length):
+        L = max(250.0, 10.0 * math.ceil(fly.climb_box_length / 10.0))
+        go = {"detect_along": "ground", **sc.guidance_overrides, "box_length": L}
+        sc = sc.replace(guidance_overrides=go)
     return sc
+
+
+def _manhattan_scenario(n_uavs: int = 8, **overrides: Any) -> Scenario:
+    """Issue 14: a team crossing 1 km of Manhattan's Upper East Side from west to
+    east at 100 / 130 m among real buildings of 4-160 m (OpenStreetMap, ODbL)."""
+    if not _is_integer(n_uavs) or not 1 <= n_uavs <= 50:
+        raise ValueError(
+            f"manhattan: n_uavs must be an integer in [1, 50], got {n_uavs!r}"
+        )
+    sc = Scenario(
+        name=overrides.pop("name", "manhattan"),
+        layout="manhattan",
+        n_uavs=int(n_uavs),
+        time_limit=120.0,
+        start_jitter=(10.0, 5.0, math.radians(3.0)),
+    )
+    sc = sc.replace(**overrides) if overrides else sc
+    return _flyable_box(sc)
 
 
 def _city_single(**overrides: Any) -> Scenario:
@@ -857,3 +913,4 @@ register_scenario("city", _city)
 register_scenario("city_single", _city_single)
 register_scenario("trap", _factory(_trap))
 register_scenario("geojson", geojson_scenario)
+register_scenario("manhattan", _manhattan_scenario)

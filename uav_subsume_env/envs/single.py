@@ -31,6 +31,7 @@ GYM_IDS: dict[str, dict[str, Any]] = {
     "uav_subsume_env/CitySingle-v0": {"scenario": "city_single"},
     "uav_subsume_env/Trap-v0": {"scenario": "trap"},
     "uav_subsume_env/GeoJSON-v0": {"scenario": "geojson"},
+    "uav_subsume_env/Manhattan-v0": {"scenario": "manhattan"},
 }
 
 

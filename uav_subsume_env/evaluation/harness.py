@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from ..provenance import provenance
 from .metrics import SAFETY_LIMITS, EpisodeMetrics, aggregate, episode_metrics
 from .record import EpisodeRecord, RecordBuilder
 
@@ -670,6 +671,7 @@ def evaluate(
     spec = EvalSpec(scenario, policy, ov, record_every, engine)
     # fail fast, in this process, on a bad scenario / override / policy
     env = make_env(spec)
+    resolved = env.scenario
     engine_used = _resolve_engine(spec, env)
     if not (engine_used == "batched" and _zero_residual(spec)):
         from .policies import load_policy
@@ -746,6 +748,7 @@ def evaluate(
         "record_every": int(record_every),
         "overrides": _plain(ov),
         "safety_limits": asdict(SAFETY_LIMITS),
+        "provenance": provenance(resolved),
     }
     if runner is not None:
         config["backend"] = str(getattr(runner, "name", type(runner).__name__))

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .urban import Box, Cylinder, HeightField, Polygon, UrbanMap
+from .urban import Box, Cylinder, HeightField, Polygon, UrbanMap, _convex_hull
 
 __all__ = [
     "PAPER_STARTS",
@@ -29,6 +29,7 @@ __all__ = [
     "TRAP_START_HEADING",
     "TRAP_WAYPOINTS",
     "EARTH_RADIUS",
+    "manhattan_geojson_path",
     "paper_layout",
     "procedural_city",
     "trap_layout",
@@ -124,6 +125,11 @@ def procedural_city(
             fill_probability, setback, yaw_jitter, tower_probability: see above
             (metres, rad).
         ground: optional ``HeightField``.
+        name: the map's name.
+        invalid: a footprint the map cannot take (self-intersecting, zero area,
+            non-positive height): ``"error"`` (a one-line ``ValueError`` naming it),
+            ``"skip"`` (dropped), or ``"hull"`` (a self-intersecting ring replaced by
+            its convex hull, which holds it; other faults still raise).
 
     Returns:
         ``UrbanMap``.
@@ -245,6 +251,38 @@ def example_geojson_path():
     )
 
 
+def manhattan_geojson_path():
+    """Path (``importlib.resources`` traversable) of the bundled real district:
+    1,239 building footprints of Manhattan's Upper East Side with heights, from
+    OpenStreetMap. (c) OpenStreetMap contributors, ODbL (see ``data/README.md``)."""
+    return resources.files("uav_subsume_env.world").joinpath(
+        "data/manhattan_upper_east_side.geojson"
+    )
+
+
+#: GeoJSON ``crs`` names that mean WGS84 longitude / latitude (RFC 7946's only CRS).
+_WGS84_NAMES = (
+    "urn:ogc:def:crs:OGC:1.3:CRS84",
+    "urn:ogc:def:crs:OGC::CRS84",
+    "urn:ogc:def:crs:EPSG::4326",
+    "EPSG:4326",
+    "CRS84",
+)
+
+
+def _check_crs(data: Mapping[str, Any], projected: bool) -> None:
+    """One-line errors for a coordinate system :func:`load_geojson` cannot read."""
+    crs = data.get("crs")
+    if crs is None or projected:
+        return
+    name = str(((crs or {}).get("properties") or {}).get("name", crs))
+    if name not in _WGS84_NAMES:
+        raise ValueError(
+            f"GeoJSON: coordinate system {name!r} is not WGS84 lon/lat; reproject "
+            "to EPSG:4326 (RFC 7946), or pass projected=True for local metres [E, N]"
+        )
+
+
 def load_geojson(
     source: str | PathLike | Mapping[str, Any],
     *,
@@ -256,6 +294,8 @@ def load_geojson(
     projected: bool = False,
     min_area: float = 1.0,
     ground: HeightField | None = None,
+    name: str = "geojson",
+    invalid: str = "error",
 ) -> UrbanMap:
     """Buildings from a GeoJSON FeatureCollection of footprints.
 
@@ -273,6 +313,10 @@ def load_geojson(
     ``"12 m"``), else ``properties[levels_property] * level_height``, else
     ``default_height``; if none applies a ``ValueError`` names the feature.
 
+    One-line ``ValueError``s: a ``crs`` member other than WGS84 (unless
+    ``projected``), lon/lat outside [-180, 180] x [-90, 90] (metres given as degrees),
+    a missing height, and a file with no usable footprint.
+
     Args:
         source: a path to a ``.geojson`` file, a JSON string, or the parsed dict.
         height_property, levels_property, level_height, default_height: see above.
@@ -280,11 +324,21 @@ def load_geojson(
         projected: coordinates are already local metres ``[E, N]``.
         min_area: footprints smaller than this (m^2) are dropped (slivers).
         ground: optional ``HeightField``.
+        name: the map's name.
+        invalid: a footprint the map cannot take (self-intersecting, zero area,
+            non-positive height): ``"error"`` (a one-line ``ValueError`` naming it),
+            ``"skip"`` (dropped), or ``"hull"`` (a self-intersecting ring replaced by
+            its convex hull, which holds it; other faults still raise).
 
     Returns:
         ``UrbanMap``; building names are the feature ``id`` (or ``properties.name``, or
         the feature index), with ``#k`` appended for MultiPolygon parts.
     """
+    if invalid not in ("error", "skip", "hull"):
+        raise ValueError(
+            f"load_geojson: invalid must be 'error', 'skip' or 'hull', got {invalid!r}"
+        )
+    map_name = name
     data = _read_json(source)
     if data.get("type") == "Feature":
         features = [data]
@@ -295,6 +349,7 @@ def load_geojson(
             "GeoJSON: expected a FeatureCollection or a Feature, got "
             f"type={data.get('type')!r}"
         )
+    _check_crs(data, projected)
     rings: list[tuple[str, np.ndarray, float]] = []
     for k, feat in enumerate(features):
         geom = feat.get("geometry") or {}
@@ -325,6 +380,15 @@ def load_geojson(
     if projected:
         conv = [(nm, r[:, ::-1], h) for nm, r, h in rings]
     else:
+        for nm, r, _ in rings:
+            if not (
+                np.all(np.abs(r[:, 0]) <= 180.0) and np.all(np.abs(r[:, 1]) <= 90.0)
+            ):
+                raise ValueError(
+                    f"GeoJSON feature {nm!r}: coordinates outside lon/lat range "
+                    f"(first vertex {r[0].tolist()}); projected metres need "
+                    "projected=True"
+                )
         if origin_latlon is None:
             allp = (
                 np.concatenate([r for _, r, _ in rings]) if rings else np.zeros((1, 2))
@@ -347,8 +411,23 @@ def load_geojson(
         area = 0.5 * abs(float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
         if len(v) < 3 or area < min_area:
             continue
-        buildings.append(Polygon(v, h, name=nm))
-    return UrbanMap(buildings, ground=ground, name="geojson")
+        try:
+            poly = Polygon(v, h, name=nm)
+        except ValueError as err:
+            if invalid == "skip":
+                continue
+            if invalid == "hull" and "self-intersects" in str(err):
+                # the convex hull holds the whole footprint: conservative
+                poly = Polygon(_convex_hull(v), h, name=nm)
+            else:
+                raise ValueError(f"GeoJSON: {err}") from None
+        buildings.append(poly)
+    if not buildings:
+        raise ValueError(
+            f"GeoJSON: no usable building footprint in {len(features)} features "
+            f"(Polygon or MultiPolygon rings of >= 3 vertices and >= {min_area} m^2)"
+        )
+    return UrbanMap(buildings, ground=ground, name=map_name)
 
 
 def _read_json(source: str | PathLike | Mapping[str, Any]) -> dict:
