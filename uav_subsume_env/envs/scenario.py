@@ -83,6 +83,13 @@ def _trap(**kw: Any):
     return trap_layout(**kw)
 
 
+def _is_integer(v: Any) -> bool:
+    """An integral number (not a bool, not a string): 3, 3.0, np.int64(3)."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.number)):
+        return False
+    return math.isfinite(v) and int(v) == v
+
+
 def _geojson(**kw: Any):
     from uav_subsume_env.world import example_geojson_path, load_geojson
 
@@ -93,7 +100,7 @@ def _geojson(**kw: Any):
     return load_geojson(source, **kw)
 
 
-#: Footprints of the Manhattan file with neither a height nor a levels tag (7 of
+#: Footprints of the Manhattan file with neither a height nor a levels tag (9 of
 #: 1,239) get this height [m] (the district's median roof is 17.6 m).
 MANHATTAN_DEFAULT_HEIGHT = 20.0
 
@@ -104,13 +111,6 @@ def _manhattan(**kw: Any):
     kw.setdefault("default_height", MANHATTAN_DEFAULT_HEIGHT)
     kw.setdefault("invalid", "hull")  # one footprint of the file self-intersects
     return load_geojson(manhattan_geojson_path(), name="manhattan", **kw)
-
-
-def _is_integer(v: Any) -> bool:
-    """An integral number (not a bool, not a string): 3, 3.0, np.int64(3)."""
-    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.number)):
-        return False
-    return math.isfinite(v) and int(v) == v
 
 
 def _empty(**kw: Any):

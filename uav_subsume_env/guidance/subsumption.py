@@ -290,7 +290,9 @@ class GuidanceKernelOut(NamedTuple):
     Attributes: q_nd (n, 4), w_nd_d, w_nd_d_dot (n, 3), Vd (n,), activity (n, L) bool,
     q_layers (n, L, 4), w_layers (n, L, 3), q_frames (n, L, 4), w_frames (n, L, 3),
     arrived (n,) bool, wp_index (n,) int64, p_wp_n (n, 3), collision_id (n,) int64,
-    collision_is_uav (n,) bool, collision_sign (n,).
+    collision_is_uav (n,) bool, collision_sign (n,); residual_limited (n,) bool, the
+    residuals clipped to ``residual_detect_angle`` this step (a safety layer above
+    them detects a threat; kernel-side only, the speed cap reads it).
     """
 
     q_nd: FloatArray
@@ -308,6 +310,7 @@ class GuidanceKernelOut(NamedTuple):
     collision_id: NDArray[np.int64]
     collision_is_uav: BoolArray
     collision_sign: FloatArray
+    residual_limited: BoolArray
 
     def output(self, layers: tuple[str, ...], copy: bool = False) -> GuidanceOutput:
         """The public :class:`GuidanceOutput` of these arrays (copies if ``copy``,
@@ -328,6 +331,7 @@ class GuidanceKernelOut(NamedTuple):
             q_frames=z((n, L, 4)), w_frames=z((n, L, 3)), arrived=z(n, bool),
             wp_index=z(n, np.int64), p_wp_n=z((n, 3)), collision_id=z(n, np.int64),
             collision_is_uav=z(n, bool), collision_sign=z(n),
+            residual_limited=z(n, bool),
         )  # fmt: skip
 
 
@@ -538,7 +542,8 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out):
         gs: :class:`GuidanceKernelState` (waypoint index, latches, layer filters
             updated; q_prev and the rate filter untouched).
         residuals: (n, R, 3) the residual slots' rotation vectors [rad].
-        out: :class:`GuidanceKernelOut`; writes q_nd, w_nd_d, activity, q_layers,
+        out: :class:`GuidanceKernelOut`; writes q_nd, w_nd_d, activity,
+            residual_limited, q_layers,
             w_layers, q_frames, w_frames at rows i.
     """
     for i in range(i0, i1):
@@ -548,8 +553,10 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out):
         _set_identity(q_n, w_n)  # start in n: q = identity, w = 0
         p_n, v_n = sens.p_n[i], sens.v_n[i]
         L = codes.shape[0]
+        limited = _residual_warned_k(gp, codes, sens, i)  # from the first detection
+        out.residual_limited[i] = limited
         res_angle = gp.residual_max_angle
-        if _residual_warned_k(gp, codes, sens, i):  # from the first detection
+        if limited:
             res_angle = min(res_angle, gp.residual_detect_angle)
         for l in range(L):
             if l == 0:
@@ -732,8 +739,8 @@ def guidance_step_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, Vd_rows, 
         for k in range(4):
             gs.q_prev[i, k] = q_nd[k]
         Vd = Vd_i
-        gated = _speed_gated(codes, out.activity[i])
-        if gp.speed_subsumption and (gated or _residual_warned_k(gp, codes, sens, i)):
+        gated = _speed_gated(codes, out.activity[i]) or out.residual_limited[i]
+        if gp.speed_subsumption and gated:
             Vd = min(Vd, gp.Vd)
         out.Vd[i] = Vd
         _waypoint_out(gs, i, out)

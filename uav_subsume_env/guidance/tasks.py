@@ -1258,6 +1258,15 @@ def collision_task_k(
 
 
 @kernel
+def _uav_centre_k(r_uav, p_n, p_o):
+    """The other UAV's centre relative to ``p_n``, from the closest point ``p_o`` of
+    its protective sphere of radius ``r_uav``: ``(p_o - p)(1 + r_uav / |p_o - p|)``."""
+    r0, r1, r2 = p_o[0] - p_n[0], p_o[1] - p_n[1], p_o[2] - p_n[2]
+    f = 1.0 + r_uav / max(math.sqrt(r0 * r0 + r1 * r1 + r2 * r2), 1e-9)
+    return r0 * f, r1 * f, r2 * f
+
+
+@kernel
 def _cpa_within(r0, r1, r2, u0, u1, u2, T):
     """Closest approach within the horizon of the other at ``r - u t``, 0 <= t <= T
     (r other minus own centre, u own minus other velocity).
@@ -1334,9 +1343,7 @@ def uav_task_k(
         if not (sens.valid[i, k] and sens.is_uav[i, k]):
             continue
         p_o, v_o = sens.p_o_n[i, k], sens.p_o_dot_n[i, k]
-        r0, r1, r2 = p_o[0] - p_n[0], p_o[1] - p_n[1], p_o[2] - p_n[2]
-        f = 1.0 + gp.r_uav / max(math.sqrt(r0 * r0 + r1 * r1 + r2 * r2), 1e-9)
-        r0, r1, r2 = r0 * f, r1 * f, r2 * f  # the other's centre, relative
+        r0, r1, r2 = _uav_centre_k(gp.r_uav, p_n, p_o)
         t_a, m_a = _cpa_within(
             r0, r1, r2, v_n[0] - v_o[0], v_n[1] - v_o[1], v_n[2] - v_o[2], T
         )
@@ -1609,13 +1616,11 @@ def threat_detected_k(gp, sens, i, buildings, uavs, ground):
             continue
         if not uavs:
             continue
-        p_o, v_o = sens.p_o_n[i, k], sens.p_o_dot_n[i, k]
-        r0, r1, r2 = p_o[0] - p_n[0], p_o[1] - p_n[1], p_o[2] - p_n[2]
-        f = 1.0 + gp.r_uav / max(math.sqrt(r0 * r0 + r1 * r1 + r2 * r2), 1e-9)
+        r0, r1, r2 = _uav_centre_k(gp.r_uav, p_n, sens.p_o_n[i, k])
+        v_o = sens.p_o_dot_n[i, k]
         t_a, m_a = _cpa_within(
-            r0 * f, r1 * f, r2 * f, v_n[0] - v_o[0], v_n[1] - v_o[1], v_n[2] - v_o[2],
-            T,
-        )  # fmt: skip
+            r0, r1, r2, v_n[0] - v_o[0], v_n[1] - v_o[1], v_n[2] - v_o[2], T
+        )
         if t_a > 0.0 and m_a < gp.uav_miss:
             return True
     return False

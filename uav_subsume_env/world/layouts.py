@@ -125,11 +125,6 @@ def procedural_city(
             fill_probability, setback, yaw_jitter, tower_probability: see above
             (metres, rad).
         ground: optional ``HeightField``.
-        name: the map's name.
-        invalid: a footprint the map cannot take (self-intersecting, zero area,
-            non-positive height): ``"error"`` (a one-line ``ValueError`` naming it),
-            ``"skip"`` (dropped), or ``"hull"`` (a self-intersecting ring replaced by
-            its convex hull, which holds it; other faults still raise).
 
     Returns:
         ``UrbanMap``.
@@ -275,7 +270,8 @@ def _check_crs(data: Mapping[str, Any], projected: bool) -> None:
     crs = data.get("crs")
     if crs is None or projected:
         return
-    name = str(((crs or {}).get("properties") or {}).get("name", crs))
+    props = crs.get("properties") if isinstance(crs, Mapping) else None
+    name = str((props or {}).get("name", crs))
     if name not in _WGS84_NAMES:
         raise ValueError(
             f"GeoJSON: coordinate system {name!r} is not WGS84 lon/lat; reproject "
@@ -338,7 +334,6 @@ def load_geojson(
         raise ValueError(
             f"load_geojson: invalid must be 'error', 'skip' or 'hull', got {invalid!r}"
         )
-    map_name = name
     data = _read_json(source)
     if data.get("type") == "Feature":
         features = [data]
@@ -375,8 +370,8 @@ def load_geojson(
             )
         for j, poly in enumerate(parts):
             ring = np.asarray(poly[0], dtype=np.float64)[:, :2]
-            name = label if len(parts) == 1 else f"{label}#{j}"
-            rings.append((name, ring, float(h)))
+            part = label if len(parts) == 1 else f"{label}#{j}"
+            rings.append((part, ring, float(h)))
     if projected:
         conv = [(nm, r[:, ::-1], h) for nm, r, h in rings]
     else:
@@ -416,18 +411,18 @@ def load_geojson(
         except ValueError as err:
             if invalid == "skip":
                 continue
-            if invalid == "hull" and "self-intersects" in str(err):
-                # the convex hull holds the whole footprint: conservative
-                poly = Polygon(_convex_hull(v), h, name=nm)
-            else:
+            if invalid != "hull":
                 raise ValueError(f"GeoJSON: {err}") from None
+            # the convex hull holds the whole footprint (conservative); it cures a
+            # self-intersection, and raises again for any other fault
+            poly = Polygon(_convex_hull(v), h, name=nm)
         buildings.append(poly)
     if not buildings:
         raise ValueError(
             f"GeoJSON: no usable building footprint in {len(features)} features "
             f"(Polygon or MultiPolygon rings of >= 3 vertices and >= {min_area} m^2)"
         )
-    return UrbanMap(buildings, ground=ground, name=map_name)
+    return UrbanMap(buildings, ground=ground, name=name)
 
 
 def _read_json(source: str | PathLike | Mapping[str, Any]) -> dict:
