@@ -18,6 +18,12 @@ as ``--policy rllib:runs/<run>``::
 
     python -m train --backend rllib --config train/configs/trap_escape_rllib.toml
 
+``--backend benchmarl`` trains MAPPO, IPPO or MASAC with BenchMARL on TorchRL
+(:mod:`train.benchmarl`, its own config format); its run loads as
+``--policy benchmarl:runs/<run>``::
+
+    python -m train --backend benchmarl --algorithm mappo --frames 51200
+
 For the project CLI: ``train.cli.add_arguments(parser)`` adds these options to any
 ``argparse`` parser and ``train.cli.run(args)`` runs them.
 """
@@ -44,8 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the training options to ``p`` (also used by a ``train`` subcommand)."""
     p.add_argument(
         "--config",
-        default=str(_DEFAULT_CONFIG),
-        help="TOML or JSON config (default train/configs/trap_escape_ppo.toml)",
+        default=None,
+        help="TOML or JSON config (default train/configs/trap_escape_ppo.toml; "
+        "with --backend benchmarl train/configs/paper_team_benchmarl.toml)",
     )
     p.add_argument("--algo", default=None, help="override the algorithm (ppo, sac)")
     p.add_argument("--total-timesteps", type=int, default=None)
@@ -69,11 +76,25 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", type=int, default=1)
     p.add_argument(
         "--backend",
-        choices=("sb3", "rllib"),
+        choices=("sb3", "rllib", "benchmarl"),
         default="sb3",
         help="sb3 (default): stable-baselines3 in this process; rllib: RLlib PPO on "
         "Ray, one shared policy, env runners as Ray actors (needs the ray extra; "
-        "see train/rllib.py)",
+        "see train/rllib.py); benchmarl: MAPPO, IPPO or MASAC with BenchMARL "
+        "(needs the marl extra; see train/benchmarl.py)",
+    )
+    p.add_argument(
+        "--algorithm",
+        default=None,
+        metavar="NAME",
+        help="benchmarl: mappo, ippo or masac (default: the config's)",
+    )
+    p.add_argument(
+        "--frames",
+        type=int,
+        default=None,
+        metavar="N",
+        help="benchmarl: env steps to collect (each flies every UAV)",
     )
     p.add_argument(
         "--num-env-runners",
@@ -106,7 +127,7 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def _config_from_args(args: argparse.Namespace) -> TrainConfig:
-    cfg = load_config(args.config)
+    cfg = load_config(args.config or _DEFAULT_CONFIG)
     sets = list(args.set)
     for opt, key in (
         ("algo", "algo"),
@@ -276,6 +297,15 @@ def _t(v: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Run the training described by parsed ``args`` (see :func:`add_arguments`)."""
+    if getattr(args, "backend", "sb3") == "benchmarl":
+        from .benchmarl import run_benchmarl
+
+        return run_benchmarl(args)
+    given = [o for o in ("algorithm", "frames") if getattr(args, o, None) is not None]
+    if given:
+        flags = ", ".join("--" + o for o in given)
+        print(f"error: {flags} need --backend benchmarl", file=sys.stderr)
+        return 2
     try:
         cfg = _config_from_args(args)
     except ValueError as e:

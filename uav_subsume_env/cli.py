@@ -220,6 +220,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
         figs = render_figures(rec, Path(args.out) / "figures", prefix=f"seed{worst}_")
         print(f"figures of seed {worst}: {Path(args.out) / 'figures'}")
         del figs
+        from uav_subsume_env.evaluation.replay_html import write_html_replay
+
+        page = Path(args.out) / "figures" / f"{args.scenario}_seed{worst}_replay.html"
+        print(f"3-D replay of seed {worst}: {write_html_replay(rec, page)}")
     return 0
 
 
@@ -248,6 +252,8 @@ def run_render(args: argparse.Namespace) -> int:
         raise ValueError(
             f"--formats must be a list of png, pdf, svg; got {args.formats!r}"
         )
+    if args.html is not None and args.html.suffix.lower() not in (".html", ".htm"):
+        raise ValueError(f"--html must name an .html file, got {str(args.html)!r}")
     rec = record_episode(
         args.scenario,
         args.seed,
@@ -277,6 +283,11 @@ def run_render(args: argparse.Namespace) -> int:
                     max_frames=args.frames,
                 )
             )
+    if args.html is not None:
+        from uav_subsume_env.evaluation.replay_html import write_html_replay
+
+        args.html.parent.mkdir(parents=True, exist_ok=True)
+        written.append(write_html_replay(rec, args.html))
     m = episode_metrics(rec)
     summary = m.to_dict()
     summary["figures"] = [str(p) for p in written]
@@ -351,7 +362,8 @@ def build_parser() -> argparse.ArgumentParser:
     p_eval.add_argument(
         "--figures",
         action="store_true",
-        help="also draw the figures of the worst seed into OUT/figures",
+        help="also draw the figures and the 3-D replay page (.html) of the worst "
+        "seed into OUT/figures",
     )
     p_eval.add_argument("--quiet", action="store_true", help="no progress bar")
     p_eval.add_argument(
@@ -415,6 +427,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--save-record",
         action="store_true",
         help="also save the episode record (.npz) to redraw without re-flying",
+    )
+    p_render.add_argument(
+        "--html",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="also write an interactive 3-D replay page (self-contained .html)",
     )
     p_render.set_defaults(func=run_render)
 

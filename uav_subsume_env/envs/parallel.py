@@ -46,7 +46,8 @@ class UavSubsumeParallelEnv(EngineViews, ParallelEnv):
     * ``residual`` (default): ``3 R`` (+1 with ``residual_speed``) values in [-1, 1].
       Slot r's rotation vector is ``a[3r:3r+3] * residual_max_angle`` [rad], expressed
       in the frame left by the layers below it and inserted at its place in the layer
-      list (default ``("waypoint", "residual", "collision", "ground", "wind")``); its
+      list (default ``("waypoint", "residual", "collision", "uav", "ground",
+      "wind")``); its
       norm is clipped to ``residual_max_angle``. The optional last value times
       ``speed_offset_max`` is added to V_d [m/s]. **A zero action is exactly the
       paper's baseline** (bit for bit).
@@ -98,8 +99,9 @@ class UavSubsumeParallelEnv(EngineViews, ParallelEnv):
     time               1       1      -        t / time_limit
     onboard_state      13      mixed  SI       [p_n 2^-10, v_b 2^-6, q_nb, w_nb^b]
     onboard_air        6       mixed  SI       vr_n 2^-6, x_w^n
-    onboard_obstacles  K x 10  mixed  SI       p_o_n 2^-10, p_o_dot_n 2^-6, id, is_uav,
-                                               valid, in_box (as guidance sees them)
+    onboard_obstacles  K x 11  mixed  SI       p_o_n 2^-10, p_o_dot_n 2^-6, id, is_uav,
+                                               valid, in_box, roof_D 2^-10 (as
+                                               guidance sees them)
     onboard_ground     6       mixed  m, m/s   p_g_n 2^-10, p_g_dot_n 2^-6
     flight_plan        W x 4   2^-10  m        waypoints and switch radii (0: padding)
     controls           4       1      rad, -   last [delta_e, delta_a, delta_r, delta_t]

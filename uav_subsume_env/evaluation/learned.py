@@ -211,10 +211,25 @@ class SB3Policy(ArrayPolicy):
             )
 
     def act_array(self, obs: NDArray) -> NDArray:
-        """(n, A) model actions (clipped to the Box by SB3's ``predict``)."""
-        a, _ = self.model.predict(
-            np.asarray(obs, dtype=self._obs_dtype), deterministic=self.deterministic
-        )
+        """(n, A) model actions (clipped to the Box by SB3's ``predict``).
+
+        The forward pass runs on one torch thread: a second one spins beside the
+        simulator's threads and made the shipped ``trap_escape_ppo.zip`` evaluate 7x
+        slower here (15.3 s against 2.2 s); the actions are the same.
+        """
+        import torch
+
+        threads = torch.get_num_threads()
+        try:
+            if threads != 1:
+                torch.set_num_threads(1)
+            a, _ = self.model.predict(
+                np.asarray(obs, dtype=self._obs_dtype),
+                deterministic=self.deterministic,
+            )
+        finally:
+            if threads != 1:
+                torch.set_num_threads(threads)
         return np.asarray(a).reshape(len(obs), -1)
 
 

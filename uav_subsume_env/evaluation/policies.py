@@ -191,3 +191,18 @@ register_policy(
     _load_rllib,
     "an RLlib checkpoint (train --backend rllib; needs the ray extra): rllib:DIR",
 )
+
+
+def _load_benchmarl(arg: str | None, env: Any) -> Policy:
+    """Loader that imports :mod:`.benchmarl_policy` (benchmarl, torch) only when
+    used."""
+    from .benchmarl_policy import load_benchmarl_policy
+
+    return load_benchmarl_policy(arg, env)
+
+
+register_policy(
+    "benchmarl",
+    _load_benchmarl,
+    "a BenchMARL run (train --backend benchmarl; needs the marl extra): benchmarl:DIR",
+)

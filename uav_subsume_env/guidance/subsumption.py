@@ -964,7 +964,8 @@ class SubsumptionGuidance:
     Args:
         config: guidance config.
         n: number of aircraft.
-        layers: layer names, lowest priority first (default the paper's four).
+        layers: layer names, lowest priority first (default ``DEFAULT_LAYERS``: the
+            paper's four with ``"uav"`` between collision and ground).
         waypoints_n: optional (W, 3) or (n, W, 3) waypoints (see :meth:`set_waypoints`).
     """
 
