@@ -7,12 +7,14 @@ The paper scenario (7 UAVs, trimmed at 50 m/s, mean wind 10 m/s north, Dryden on
 substep's state, controls, wind and layer activity go to tests/golden/closed_loop.npz.
 """
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 
 from uav_subsume_env.dynamics import fixedwing as fw
 from uav_subsume_env.envs.core import SimConfig, Simulator
+from uav_subsume_env.guidance import GovernorConfig
 from uav_subsume_env.world.layouts import (
     PAPER_START_HEADING,
     PAPER_STARTS,
@@ -26,6 +28,17 @@ SUBSTEPS = 200
 
 def make() -> Simulator:
     cfg = SimConfig()
+    if "ff_guard" in GovernorConfig.__dataclass_fields__:  # later than the numpy engine
+        g = cfg.guidance
+        cfg = dataclasses.replace(
+            cfg,
+            guidance=dataclasses.replace(
+                g,
+                governor=dataclasses.replace(g.governor, ff_guard=0.0),
+                standoff_angle=0.0,
+                climb_descent_aware=False,
+            ),
+        )
     x0 = fw.trim_state(
         cfg.airframe,
         50.0,

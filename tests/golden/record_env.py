@@ -29,6 +29,9 @@ def record(mode: str) -> dict[str, np.ndarray]:
         "detect_speed_scaled": False,
         "weigh_obstacles": False,
         "residual_detect_limit": False,
+        "standoff_angle": 0.0,
+        "climb_descent_aware": False,
+        "governor": {"ff_guard": 0.0},
     }
     env = parallel_env(
         scenario="paper", action_mode=mode, layers=layers, guidance_overrides=go

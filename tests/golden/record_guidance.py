@@ -325,6 +325,9 @@ def outputs(G, d: dict | None = None) -> dict[str, np.ndarray]:
         "detect_speed_scaled": False,
         "weigh_obstacles": False,
         "residual_detect_limit": False,
+        "standoff_angle": 0.0,
+        "climb_descent_aware": False,
+        "governor": {"ff_guard": 0.0},
     }
     pinned = {k: v for k, v in pinned.items() if k in fields}
     cfgs = {k: G.GuidanceConfig(**{**pinned, **v}) for k, v in CONFIGS.items()}

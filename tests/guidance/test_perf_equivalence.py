@@ -73,6 +73,9 @@ OLD_UAV_RULE = {
     "detect_speed_scaled": False,
     "weigh_obstacles": False,
     "residual_detect_limit": False,
+    "standoff_angle": 0.0,
+    "climb_descent_aware": False,
+    "governor": {"ff_guard": 0.0},
 }
 
 

@@ -147,6 +147,15 @@ def _sign(x):
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
+@kernel_inline
+def _ff_weight(ff, err, guard):
+    """Weight of a feedforward rate ``ff`` against the error ``err`` [rad]: 1 when they
+    agree in sign, else ``max(0, 1 - |err| / guard)`` (none beyond ``guard``)."""
+    if ff * err >= 0.0:
+        return 1.0
+    return max(0.0, 1.0 - abs(err) / guard)
+
+
 @kernel
 def governor_step_k(
     gvp, gs, i0, i1, dt, Va_rows, x_w_n_rows, q_nd_rows, w_nd_d_rows, w_nd_d_dot_rows,
@@ -221,8 +230,12 @@ def governor_step_k(
         if abs(dchi) > 1e-9:
             turn = _sign(dchi)
         Om = gvp.turn_rate_limit_accel / Va
+        dgam = gam_d - gam_r
+        if gvp.ff_guard > 0.0:  # the feedforward never turns against the error
+            chi_dot_ff *= _ff_weight(chi_dot_ff, dchi, gvp.ff_guard)
+            gam_dot_ff *= _ff_weight(gam_dot_ff, dgam, gvp.ff_guard)
         chi_dot = _clip(chi_dot_ff + gvp.k_chi * dchi, -Om, Om)
-        gam_dot = _clip(gam_dot_ff + gvp.k_gamma * (gam_d - gam_r), -Om, Om)
+        gam_dot = _clip(gam_dot_ff + gvp.k_gamma * dgam, -Om, Om)
         # |gamma_r| <= gamma_max exactly, and gam_dot is the rate actually flown
         gam_dot = _clip(gam_dot, (-g_max - gam_r) / dt, (g_max - gam_r) / dt)
         chi_r = _wrap(chi_r + chi_dot * dt)  # 6. integrate

@@ -38,9 +38,11 @@ then one compiled loop.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -130,6 +132,10 @@ class GovernorConfig:
     f_min: float = 1e-3  # below this |f| [m/s^2] the bank command is held
     Va_min: float = 1.0  # airspeed floor in the rate limit [m/s]
     g: float = G  # gravity [m/s^2]
+    #: the feedforward never turns against the error: a feedforward rate of the other
+    #: sign than the course (flight-path) error is scaled by ``1 - |error| / ff_guard``
+    #: (none of it beyond ``ff_guard``) [rad]; 0: the plain sum of §5.6 step 2
+    ff_guard: float = math.radians(10.0)
 
     def __post_init__(self) -> None:
         for name in (
@@ -150,6 +156,8 @@ class GovernorConfig:
             raise ValueError("GovernorConfig.gamma_max must be in (0, pi/2) rad")
         if not 0 < self.reversal_angle <= math.pi:
             raise ValueError("GovernorConfig.reversal_angle must be in (0, pi] rad")
+        if not (math.isfinite(self.ff_guard) and 0 <= self.ff_guard <= math.pi):
+            raise ValueError("GovernorConfig.ff_guard must be in [0, pi] rad")
 
     @property
     def turn_rate_limit_accel(self) -> float:
@@ -203,6 +211,18 @@ class GuidanceConfig:
     climb_margin: float = 20.0  # height over the roof to reach [m]
     climb_response: float = 1.0  # time before the climb starts to pay [s]
     climb_safety: float = 0.8  # use at most this share of the reachable climb
+    # descending, a roof is judged (a threat? can the climb clear it?) at the
+    # altitude the aircraft will have at its wall, h - v_D d / V_h, not at the
+    # current one (as the detection box's roof test already is); off with
+    # paper_literal
+    climb_descent_aware: bool = True
+    # a turn onto the tangent (Lemma 2) holds the range to a wall only when tracked
+    # exactly; lagging 5-10 deg, an aircraft passing a wall closes in on it. Within
+    # standoff_range of the latched building the turn points standoff_angle x
+    # (1 - d / standoff_range) further away than the tangent. 0: the tangent (the
+    # paper's); off with paper_literal
+    standoff_angle: float = math.radians(30.0)  # [rad]
+    standoff_range: float = 30.0  # [m]
     # the detection box (and the sector sign) along the air velocity ("air", the
     # paper's; forced by paper_literal) or the ground velocity ("ground", issue 13:
     # in the crosswind the air velocity points 12-14 deg off the track). Measured
@@ -281,6 +301,10 @@ class GuidanceConfig:
     residual_detect_limit: bool = True
     residual_detect_angle: float = math.radians(10.0)  # [rad]
     residual_warn_time: float = 10.0  # [s]
+    # ... and a UAV whose centre is within residual_warn_range and closing is a threat
+    # too, whatever its straight-line prediction (a pursuit curves around it) [m];
+    # 0: the prediction only
+    residual_warn_range: float = 100.0
     # the detection box grows with the actual airspeed, box_length x max(1, Va / Vd),
     # so that its warning time is that of the design speed Vd for a faster aircraft
     # (a residual's speed command, a tailwind); off with paper_literal
@@ -333,6 +357,23 @@ class GuidanceConfig:
                 raise ValueError(
                     f"GuidanceConfig.{name} must be > 0, got {getattr(self, name)!r}"
                 )
+        if not (
+            math.isfinite(self.residual_warn_range) and self.residual_warn_range >= 0
+        ):
+            raise ValueError(
+                "GuidanceConfig.residual_warn_range must be >= 0 (m), got "
+                f"{self.residual_warn_range!r}"
+            )
+        if not 0 <= self.standoff_angle < math.pi / 2:
+            raise ValueError(
+                "GuidanceConfig.standoff_angle must be in [0, pi/2) rad, got "
+                f"{self.standoff_angle!r}"
+            )
+        if not (math.isfinite(self.standoff_range) and self.standoff_range > 0):
+            raise ValueError(
+                "GuidanceConfig.standoff_range must be > 0 (m), got "
+                f"{self.standoff_range!r}"
+            )
         if not self.climb_gamma <= math.radians(60.0):
             raise ValueError("GuidanceConfig.climb_gamma must be in (0, 60 deg] (rad)")
         if not 0.0 <= self.residual_detect_angle <= math.pi:
@@ -393,8 +434,19 @@ class GuidanceConfig:
                 f"GuidanceConfig.residual_rate must be one of "
                 f"{_RESIDUAL_RATES}, got {self.residual_rate!r}"
             )
+        if isinstance(self.governor, Mapping):  # {"ff_guard": 0.0, ...}
+            try:
+                object.__setattr__(self, "governor", GovernorConfig(**self.governor))
+            except TypeError as e:
+                names = [f.name for f in dataclasses.fields(GovernorConfig)]
+                raise ValueError(
+                    f"GuidanceConfig.governor: {e}; allowed keys: {names}"
+                ) from None
         if not isinstance(self.governor, GovernorConfig):
-            raise ValueError("GuidanceConfig.governor must be a GovernorConfig")
+            raise ValueError(
+                "GuidanceConfig.governor must be a GovernorConfig or a mapping of "
+                "its fields"
+            )
 
     @property
     def params(self) -> GuidanceParams:
@@ -441,6 +493,9 @@ class GuidanceParams(NamedTuple):
     building_climb: bool
     climb_gamma: float
     climb_margin: float
+    climb_descent_aware: bool
+    standoff_angle: float
+    standoff_range: float
     climb_response: float
     climb_safety: float
     box_ground: bool
@@ -477,6 +532,7 @@ class GuidanceParams(NamedTuple):
     residual_detect_limit: bool
     residual_detect_angle: float
     residual_warn_time: float
+    residual_warn_range: float
     detect_speed_scaled: bool
     weigh_obstacles: bool
     paper_literal: bool
@@ -499,6 +555,7 @@ class GovernorParams(NamedTuple):
     Va_min: float
     g: float
     turn_rate_limit_accel: float  # min(a_max, g tan mu_max) [m/s^2]
+    ff_guard: float  # [rad], 0: off
     filter_zeta: float
     filter_semi_implicit: bool
     paper_literal: bool
@@ -515,6 +572,8 @@ _PARAM_FLAGS = {
     "residual_difference": lambda c: c.residual_rate == "difference",
     "detect_speed_scaled": lambda c: c.detect_speed_scaled and not c.paper_literal,
     "weigh_obstacles": lambda c: c.weigh_obstacles and not c.paper_literal,
+    "standoff_angle": lambda c: 0.0 if c.paper_literal else c.standoff_angle,
+    "climb_descent_aware": lambda c: c.climb_descent_aware and not c.paper_literal,
 }
 
 
@@ -1086,8 +1145,12 @@ def collision_task_k(
     ``climb_response`` seconds, the layer climbs over it (``latch_climb[i]``): the x
     axis of the frame below is turned onto its own course at ``max(gamma_below,
     climb_gamma)``, a rotation in the vertical plane as Remark 2 does for the ground;
-    it completes once the roof + margin is reached (or by the rules above).
-    Otherwise it turns (Lemma 2).
+    it completes once the roof + margin is reached (or by the rules above). With
+    ``climb_descent_aware`` a descending aircraft's roof test and climb use its
+    altitude at the wall, ``h - v_D d / V_h``.
+    Otherwise it turns (Lemma 2); within ``standoff_range`` of a latched building
+    the obstacle is put ``standoff_angle x (1 - d / standoff_range)`` behind the
+    side, c^c = |c| [-sin b, s cos b, 0], so that the course points away from it.
 
     ``weigh_obstacles``: every closing building in the box has its say, not only the
     latched one: the turn side is the sign of ``sum(y_k / d_k)`` over them (the
@@ -1159,6 +1222,8 @@ def collision_task_k(
         opening = closing <= -gp.complete_opening * scale
         # 3-D: the climb to roof + margin, and whether it fits before the wall
         need = p_n[2] - sens.roof_D[i, k] + gp.climb_margin
+        if gp.climb_descent_aware and v_n[2] > 0.0:  # the altitude at the wall
+            need += v_n[2] * dist / max(math.sqrt(v_n[0] ** 2 + v_n[1] ** 2), 1.0)
         run = max(dist - V_g * gp.climb_response, 0.0)
         climb = gp.building_climb and not uav and need <= climb_reach * run
         if gp.building_climb and not uav and need <= 0.0:
@@ -1245,7 +1310,11 @@ def collision_task_k(
         c_dot_n[2] = 0.0
     mat_t_vec_k(R_a_n, c_n, c_a)  # eq. 11 corrected: c^e = R_n^e c^n
     axis, e3 = work.v[i, 6], work.v[i, 7]
-    _set3(axis, 0.0, s, 0.0)
+    beta = 0.0  # standoff: c^c turned behind the side, x away from the wall
+    if gp.standoff_angle > 0.0 and not sens.is_uav[i, j]:
+        d_h = math.sqrt(c_n[0] * c_n[0] + c_n[1] * c_n[1])
+        beta = gp.standoff_angle * max(0.0, 1.0 - d_h / gp.standoff_range)
+    _set3(axis, -math.sin(beta), s * math.cos(beta), 0.0)
     _set3(e3, 0.0, 0.0, 1.0)
     quat_from_two_vectors_k(axis, c_a, e3, True, _TWO_VECTORS_MIN_NORM, q_out)  # 8, 10
     c_c = s * norm3(c_n)  # eq. 11: c^c = [0, s|c^e|, 0]
@@ -1595,7 +1664,8 @@ def threat_detected_k(gp, sens, i, buildings, uavs, ground):
 
     ``buildings``: a building in the detection box; ``uavs``: a UAV candidate whose
     closest approach from the actual velocities comes within ``uav_miss`` inside
-    ``residual_warn_time`` (centres, as the ``"uav"`` layer predicts); ``ground``:
+    ``residual_warn_time`` (centres, as the ``"uav"`` layer predicts), or whose
+    centre is within ``residual_warn_range`` and closing; ``ground``:
     the AGL predicted over ``residual_warn_time`` (``AGL - max(0, v_D) T``) at or
     below ``h_safe``.
     """
@@ -1622,6 +1692,12 @@ def threat_detected_k(gp, sens, i, buildings, uavs, ground):
             r0, r1, r2, v_n[0] - v_o[0], v_n[1] - v_o[1], v_n[2] - v_o[2], T
         )
         if t_a > 0.0 and m_a < gp.uav_miss:
+            return True
+        # near and closing, whatever the straight-line prediction says
+        if r0 * r0 + r1 * r1 + r2 * r2 < gp.residual_warn_range**2 and (
+            r0 * (v_n[0] - v_o[0]) + r1 * (v_n[1] - v_o[1]) + r2 * (v_n[2] - v_o[2])
+            > 0.0
+        ):
             return True
     return False
 
