@@ -61,6 +61,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from uav_subsume_env._atomic import atomic_write_text
+
 from .config import EnvSection, EvalSection
 from .final_eval import final_evaluation
 
@@ -365,7 +367,7 @@ class ProgressCallback(_Callback):
 
         exp = self.experiment
         if exp is None or not exp.config.restore_file:
-            self.path.write_text("")
+            atomic_write_text(self.path, "")
         self._threads = torch.get_num_threads()
         self._t0 = self._t_iter = time.perf_counter()
 
@@ -524,8 +526,9 @@ def train_benchmarl(
     layers, agents = tuple(probe.layers), list(probe.possible_agents)
     probe.close()
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(
-        json.dumps(dict(cfg.to_dict(), backend="benchmarl"), indent=2)
+    atomic_write_text(
+        run_dir / "config.json",
+        json.dumps(dict(cfg.to_dict(), backend="benchmarl"), indent=2),
     )
     if cfg.torch_threads:
         import torch
@@ -573,7 +576,7 @@ def train_benchmarl(
         "agent_steps": int(cb.agent_steps),
         "config": cfg.name,
     }
-    (run_dir / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    atomic_write_text(run_dir / MANIFEST, json.dumps(manifest, indent=2) + "\n")
     result: dict[str, Any] = {
         "backend": "benchmarl",
         "algorithm": cfg.algorithm,
@@ -595,7 +598,9 @@ def train_benchmarl(
         result["final_eval"] = final_evaluation(
             cfg, f"benchmarl:{run_dir}", eval_ov, run_dir, verbose=verbose
         )
-    (run_dir / "result.json").write_text(json.dumps(result, indent=2, default=str))
+    atomic_write_text(
+        run_dir / "result.json", json.dumps(result, indent=2, default=str)
+    )
     return result
 
 

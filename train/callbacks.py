@@ -10,6 +10,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from uav_subsume_env._atomic import atomic_path, atomic_write_text
+
 __all__ = ["EpisodeOutcomeCallback", "HarnessEvalCallback", "save_model"]
 
 
@@ -18,13 +20,14 @@ def save_model(model: Any, path: Path, meta: dict[str, Any]) -> Path:
     ``sb3:PATH`` policy loader reads (algorithm, scenario, overrides, spaces)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    model.save(str(path))
     zp = path if path.suffix == ".zip" else path.with_suffix(".zip")
+    with atomic_path(zp) as tmp:
+        model.save(str(tmp))
     side = dict(meta)
     side["timesteps"] = int(model.num_timesteps)
     side["obs_shape"] = list(model.observation_space.shape)
     side["act_shape"] = list(model.action_space.shape)
-    zp.with_suffix(".json").write_text(json.dumps(side, indent=2, default=list))
+    atomic_write_text(zp.with_suffix(".json"), json.dumps(side, indent=2, default=list))
     return zp
 
 

@@ -38,6 +38,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from uav_subsume_env._atomic import atomic_write_text
+
 from .config import TrainConfig, apply_overrides, load_config
 from .final_eval import final_evaluation
 
@@ -207,7 +209,7 @@ def train(
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2))
     if cfg.torch_threads:
         import torch
 
@@ -286,7 +288,9 @@ def train(
         result["final_eval"] = final_evaluation(
             cfg, f"sb3:{path}", eval_ov, run_dir, progress, verbose
         )
-    (run_dir / "result.json").write_text(json.dumps(result, indent=2, default=str))
+    atomic_write_text(
+        run_dir / "result.json", json.dumps(result, indent=2, default=str)
+    )
     venv.close()
     return result
 

@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from uav_subsume_env._atomic import atomic_write_text
+
 __all__ = ["RateRow", "DiffRow", "newcombe_interval", "paired_bootstrap", "compare"]
 
 RATES = ("reached", "collided", "ground", "building", "uav")
@@ -268,8 +270,8 @@ def compare(
         o.mkdir(parents=True, exist_ok=True)
         res_b.write(o / "baseline")
         res_c.write(o / "candidate")
-        (o / "compare.json").write_text(json.dumps(report, indent=2, default=str))
-        (o / "compare.md").write_text(md + "\n")
+        atomic_write_text(o / "compare.json", json.dumps(report, indent=2, default=str))
+        atomic_write_text(o / "compare.md", md + "\n")
     return report
 
 

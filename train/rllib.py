@@ -41,6 +41,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from uav_subsume_env._atomic import atomic_write_text
+
 from .config import TrainConfig
 from .final_eval import final_evaluation
 
@@ -171,7 +173,7 @@ def save_checkpoint(algo: Any, path: Path, sidecar: dict) -> Path:
 
     path = Path(path).resolve()
     algo.save_to_path(str(path))
-    (path / SIDECAR).write_text(json.dumps(sidecar, indent=2) + "\n")
+    atomic_write_text(path / SIDECAR, json.dumps(sidecar, indent=2) + "\n")
     return path
 
 
@@ -257,8 +259,9 @@ def train_rllib(
     probe.close()
     ray = import_ray()
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(
-        json.dumps(dict(cfg.to_dict(), backend="rllib"), indent=2)
+    atomic_write_text(
+        run_dir / "config.json",
+        json.dumps(dict(cfg.to_dict(), backend="rllib"), indent=2),
     )
     if cfg.torch_threads:
         import torch
@@ -280,7 +283,7 @@ def train_rllib(
                 file=sys.stderr,
                 flush=True,
             )
-        (run_dir / "progress.jsonl").write_text("")
+        atomic_write_text(run_dir / "progress.jsonl", "")
         rows: list[dict[str, Any]] = []
         history: list[dict[str, Any]] = []
         t0 = time.perf_counter()
@@ -362,7 +365,9 @@ def train_rllib(
         result_d["final_eval"] = final_evaluation(
             cfg, f"rllib:{final}", _eval_overrides(cfg), run_dir, verbose=verbose
         )
-    (run_dir / "result.json").write_text(json.dumps(result_d, indent=2, default=str))
+    atomic_write_text(
+        run_dir / "result.json", json.dumps(result_d, indent=2, default=str)
+    )
     return result_d
 
 

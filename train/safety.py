@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from uav_subsume_env._atomic import atomic_write_text
+
 PLACEMENTS: dict[str, tuple[str, ...]] = {
     "below": ("waypoint", "residual", "collision", "uav", "ground", "wind"),
     "above": ("waypoint", "collision", "uav", "ground", "residual", "wind"),
@@ -257,10 +259,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "safety.txt").write_text(
-            table + f"\nproperty (95 %, Newcombe/Wilson): {prop}  by counts: {strict}\n"
+        atomic_write_text(
+            out / "safety.txt",
+            table
+            + f"\nproperty (95 %, Newcombe/Wilson): {prop}  by counts: {strict}\n",
         )
-        (out / "safety.json").write_text(
+        atomic_write_text(
+            out / "safety.json",
             json.dumps(
                 {
                     "config": vars(args),
@@ -280,7 +285,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "property_by_counts": strict,
                 },
                 indent=2,
-            )
+            ),
         )
     return 0 if all(prop.values()) else 1
 

@@ -25,6 +25,7 @@ from types import ModuleType
 from typing import Any, NoReturn
 
 from uav_subsume_env import demo
+from uav_subsume_env._atomic import atomic_write_text
 from uav_subsume_env.overrides import parse_override
 
 #: One-line descriptions of the built-in scenarios (others: built from their fields).
@@ -186,18 +187,43 @@ def run_evaluate(args: argparse.Namespace) -> int:
         engine=args.engine,
         record_every=args.record_every,
         progress=not args.quiet,
+        chunk_size=args.chunk_size,
+        out_dir=args.out,
+        resume=args.resume,
     )
-    if args.backend == "ray":
-        from uav_subsume_env.evaluation.ray_backend import evaluate_ray
+    try:
+        if args.backend == "ray":
+            from uav_subsume_env.evaluation.ray_backend import evaluate_ray
 
-        res = evaluate_ray(
-            address=args.ray_address, num_cpus=args.ray_num_cpus, **kwargs
+            res = evaluate_ray(
+                address=args.ray_address, num_cpus=args.ray_num_cpus, **kwargs
+            )
+        else:
+            if args.ray_address is not None or args.ray_num_cpus is not None:
+                raise ValueError("--ray-address and --ray-num-cpus need --backend ray")
+            res = evaluate(**kwargs)
+    except KeyboardInterrupt:
+        from uav_subsume_env.evaluation.harness import PARTIAL_DIR
+
+        partial = Path(args.out) / PARTIAL_DIR
+        n = len(list(partial.glob("chunk_*.pkl"))) if partial.is_dir() else 0
+        again = " ".join(a for a in sys.argv[1:] if a != "--resume")
+        print(
+            f"\ninterrupted: {n} finished chunks are saved in {partial}; "
+            f"resume with: uav-subsume {again} --resume",
+            file=sys.stderr,
         )
-    else:
-        if args.ray_address is not None or args.ray_num_cpus is not None:
-            raise ValueError("--ray-address and --ray-num-cpus need --backend ray")
-        res = evaluate(**kwargs)
-    paths = res.write(args.out)
+        return 130
+    out = Path(args.out)
+    paths = {
+        k: out / n
+        for k, n in (
+            ("json", "summary.json"),
+            ("uav_csv", "uavs.csv"),
+            ("episode_csv", "episodes.csv"),
+            ("run", "run.json"),
+        )
+    }
     title = (
         f"{args.scenario} / {args.policy}: {args.episodes} episodes, seeds "
         f"{res.config['seeds']}, {res.config['workers']} workers, "
@@ -291,7 +317,9 @@ def run_render(args: argparse.Namespace) -> int:
     m = episode_metrics(rec)
     summary = m.to_dict()
     summary["figures"] = [str(p) for p in written]
-    (out / f"{prefix}metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(
+        out / f"{prefix}metrics.json", json.dumps(summary, indent=2) + "\n"
+    )
     arrived = sum(u.reached for u in m.uavs)
     print(
         f"{args.scenario} seed {args.seed}: success={m.success}, "
@@ -366,6 +394,21 @@ def build_parser() -> argparse.ArgumentParser:
         "seed into OUT/figures",
     )
     p_eval.add_argument("--quiet", action="store_true", help="no progress bar")
+    p_eval.add_argument(
+        "--chunk-size",
+        type=_pos_int,
+        default=None,
+        metavar="N",
+        help="episodes per worker task, the unit kept for --resume (default: "
+        "balanced over the workers, at most 25)",
+    )
+    p_eval.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the unfinished run in --out (same arguments): each finished "
+        "chunk of episodes is kept in OUT/.partial as it completes; the files equal "
+        "an uninterrupted run's",
+    )
     p_eval.add_argument(
         "--backend",
         choices=("local", "ray"),

@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from uav_subsume_env._atomic import atomic_path
+
 from .metrics import SAFETY_LIMITS, SafetyLimits
 from .record import COLLISION_NAMES, EpisodeRecord
 
@@ -498,7 +500,8 @@ def save_figure(
     paths = []
     for fmt in formats:
         p = stem.with_name(f"{stem.name}.{fmt}")
-        fig.savefig(p, dpi=dpi)
+        with atomic_path(p) as tmp:
+            fig.savefig(tmp, dpi=dpi, format=fmt)
         paths.append(p)
     plt.close(fig)
     return paths

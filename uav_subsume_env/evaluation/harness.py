@@ -28,19 +28,25 @@ and its minima folded into the next kept sample, and event samples are always ke
 
 from __future__ import annotations
 
+import inspect
+import json
 import math
 import multiprocessing as mp
 import os
+import pickle
+import shutil
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .._atomic import atomic_write_bytes, atomic_write_text
 from ..provenance import provenance
 from .metrics import SAFETY_LIMITS, EpisodeMetrics, aggregate, episode_metrics
 from .record import EpisodeRecord, RecordBuilder
@@ -596,11 +602,159 @@ class EvaluationResult:
         return format_table(self.summary, title)
 
     def write(self, out_dir: str | Path) -> dict[str, Path]:
-        """Write ``summary.json``, ``uavs.csv`` and ``episodes.csv``; return paths."""
+        """Write ``summary.json`` (what was asked, the aggregate, every episode),
+        ``uavs.csv``, ``episodes.csv`` and ``run.json`` (how it ran: workers, chunk
+        size, backend, wall time, the command; :data:`RUN_KEYS`); return paths.
+        Each file is written atomically."""
         from .report import write_results
 
-        cfg = dict(self.config, wall_time_s=round(self.wall_time, 2))
-        return write_results(out_dir, self.summary, self.episodes, cfg)
+        cfg = {k: v for k, v in self.config.items() if k not in RUN_KEYS}
+        prov = dict(cfg.get("provenance", {}))
+        run = {k: self.config[k] for k in RUN_KEYS if k in self.config}
+        run["wall_time_s"] = round(self.wall_time, 2)
+        if "command" in prov:
+            run["command"] = prov.pop("command")
+            cfg["provenance"] = prov
+        paths = write_results(out_dir, self.summary, self.episodes, cfg)
+        paths["run"] = atomic_write_text(
+            Path(out_dir) / "run.json", json.dumps(run, indent=2) + "\n"
+        )
+        return paths
+
+
+#: where an evaluation with ``out_dir`` keeps its finished chunks until it is done
+PARTIAL_DIR = ".partial"
+#: the entries of a result's config that say how it ran, not what was asked: written
+#: to ``run.json`` beside ``summary.json``, so that ``summary.json`` and the CSV files
+#: depend on the question only (a resumed run's equal an uninterrupted one's)
+RUN_KEYS = ("workers", "chunk_size", "backend", "wall_time_s", "resumed")
+
+
+class ChunkStore:
+    """The finished chunks of one evaluation, on disk under ``OUT/.partial``.
+
+    ``run.json`` there holds the run's key (scenario, policy, seeds, overrides,
+    engine, sampling, package version); each finished chunk is one
+    ``chunk_<first seed>_<n>.pkl`` (its seeds and :class:`EpisodeMetrics`), written
+    atomically as it completes. ``resume=True`` continues the unfinished run in
+    ``out_dir`` (a different key is a one-line error naming what differs);
+    ``resume=False`` starts afresh, dropping an unfinished run there.
+    """
+
+    def __init__(self, out_dir: str | Path, key: dict[str, Any], resume: bool) -> None:
+        self.out = Path(out_dir)
+        self.dir = self.out / PARTIAL_DIR
+        self.key = json.loads(json.dumps(key))  # as it reads back
+        key_file = self.dir / "run.json"
+        if resume:
+            if not key_file.is_file():
+                raise ValueError(
+                    f"--resume: {str(self.out)!r} holds no unfinished evaluation "
+                    f"(no {PARTIAL_DIR}/run.json); run without --resume"
+                )
+            old = json.loads(key_file.read_text())
+            diff = sorted(
+                k for k in set(old) | set(self.key) if old.get(k) != self.key.get(k)
+            )
+            if diff:
+                raise ValueError(
+                    f"--resume: {str(self.out)!r} holds an evaluation with other "
+                    f"arguments ({_differences(old, self.key, diff)}); use another "
+                    "--out or the same arguments"
+                )
+        elif self.dir.exists():
+            shutil.rmtree(self.dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        if not key_file.is_file():
+            atomic_write_text(key_file, json.dumps(self.key, indent=2) + "\n")
+
+    def load(self) -> dict[int, EpisodeMetrics]:
+        """The metrics of every finished episode, by seed."""
+        done: dict[int, EpisodeMetrics] = {}
+        for f in sorted(self.dir.glob("chunk_*.pkl")):
+            doc = pickle.loads(f.read_bytes())
+            if doc.get("key") != self.key:
+                raise ValueError(
+                    f"{f}: a chunk of another evaluation; remove {self.dir}"
+                )
+            for s, m in zip(doc["seeds"], doc["metrics"], strict=True):
+                done[int(s)] = m
+        return done
+
+    def save(self, seeds: Sequence[int], metrics: Sequence[EpisodeMetrics]) -> None:
+        """Record one finished chunk."""
+        doc = {
+            "key": self.key,
+            "seeds": [int(s) for s in seeds],
+            "metrics": list(metrics),
+        }
+        name = f"chunk_{int(seeds[0]):09d}_{len(seeds)}.pkl"
+        atomic_write_bytes(self.dir / name, pickle.dumps(doc, protocol=4))
+
+    def finish(self) -> None:
+        """The run's results are written: drop the chunks."""
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def _differences(old: dict, new: dict, keys: Sequence[str]) -> str:
+    parts = []
+    for k in keys:
+        a, b = old.get(k), new.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):  # name the inner keys
+            inner = sorted(j for j in set(a) | set(b) if a.get(j) != b.get(j))
+            parts.append(f"{k}: {', '.join(inner)} differ")
+        else:
+            parts.append(f"{k}: {a!r} there, {b!r} now")
+    return "; ".join(parts)
+
+
+def _held(seeds: Sequence[Sequence[int]]) -> str:
+    return ", ".join(f"{c[0]}..{c[-1]}" if len(c) > 1 else f"{c[0]}" for c in seeds)
+
+
+def _pool_run(
+    spec: EvalSpec,
+    items: list[tuple[int, list[int]]],
+    n_workers: int,
+    keep_records: bool,
+    bar: Any,
+    on_result: Callable[[int, tuple], None],
+) -> list[int]:
+    """Fly the chunks ``items`` (index, seeds) in a process pool; returns the indices
+    of the chunks lost to a worker that died (killed, out of memory)."""
+    ctx = mp.get_context("spawn")
+    lost: list[int] = []
+    with ctx.Manager() as manager:
+        queue = manager.Queue()
+        pool = ProcessPoolExecutor(min(n_workers, len(items)), mp_context=ctx)
+        try:
+            futs = {
+                pool.submit(_chunk_worker, spec, ch, keep_records, queue, i): i
+                for i, ch in items
+            }
+            pending = set(futs)
+            while pending:
+                finished, pending = wait(
+                    pending, timeout=0.5, return_when=FIRST_COMPLETED
+                )
+                while not queue.empty():
+                    bar.message(queue.get())
+                for f in finished:
+                    try:
+                        res = f.result()
+                    except BrokenProcessPool:
+                        lost.append(futs[f])
+                        continue
+                    on_result(futs[f], res)
+            while not queue.empty():
+                bar.message(queue.get())
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            for p in list(getattr(pool, "_processes", {}).values()):
+                p.kill()
+            raise
+        pool.shutdown(wait=True)
+    return sorted(lost)
 
 
 def _chunks(seeds: list[int], size: int) -> list[list[int]]:
@@ -621,6 +775,8 @@ def evaluate(
     progress: bool = True,
     keep_records: bool = False,
     runner: ChunkRunner | None = None,
+    out_dir: str | Path | None = None,
+    resume: bool = False,
 ) -> EvaluationResult:
     """Evaluate ``policy`` on ``scenario`` over ``episodes`` seeds.
 
@@ -646,6 +802,18 @@ def evaluate(
             bar)`` returns ``{chunk index: _chunk_worker(...)'s result}`` and
             feeds ``bar.message`` the workers' progress messages (e.g. Ray tasks,
             :mod:`.ray_backend`); None: this process or a local process pool.
+        out_dir: write the results there (``summary.json``, ``uavs.csv``,
+            ``episodes.csv``, ``run.json``; :meth:`EvaluationResult.write`), and
+            record each finished chunk in ``out_dir/.partial`` as it completes
+            (:class:`ChunkStore`), removed once the results are written.
+        resume: continue the unfinished evaluation in ``out_dir`` (same arguments:
+            else a ``ValueError`` naming what differs): only its missing seeds are
+            flown, and the files equal an uninterrupted run's, bit for bit.
+
+    A worker process that dies (killed, out of memory) is reported on stderr with
+    the seeds not finished then, and those are flown once more in a new pool; a
+    second loss raises ``RuntimeError`` naming them (the finished chunks stay in
+    ``out_dir/.partial`` for ``resume``). The result always holds every asked seed.
 
     Returns:
         :class:`EvaluationResult` with metrics in episode order.
@@ -689,53 +857,6 @@ def evaluate(
         if engine_used == "env":
             per = math.ceil(len(seeds) / (4 * n_workers))  # balance the load
         chunk_size = max(1, min(per, 25))
-    chunks = _chunks(seeds, int(chunk_size))
-
-    bar = _Progress([len(c) for c in chunks], progress, f"{scenario}/{policy}")
-    t0 = time.monotonic()
-    results: dict[int, tuple] = {}
-    try:
-        if runner is not None:
-            results = dict(runner(spec, chunks, keep_records, bar))
-        elif n_workers == 1:
-            for i, ch in enumerate(chunks):
-                recs = run_episodes(
-                    spec,
-                    ch,
-                    lambda m: bar.update(m.success),
-                    lambda f, i=i: bar.tick(i, f),
-                )
-                results[i] = (
-                    [episode_metrics(r) for r in recs],
-                    recs if keep_records else None,
-                )
-        else:
-            ctx = mp.get_context("spawn")
-            with ctx.Manager() as manager:
-                queue = manager.Queue()
-                with ProcessPoolExecutor(n_workers, mp_context=ctx) as pool:
-                    futs = {
-                        pool.submit(_chunk_worker, spec, ch, keep_records, queue, i): i
-                        for i, ch in enumerate(chunks)
-                    }
-                    pending = set(futs)
-                    while pending:
-                        finished, pending = wait(
-                            pending, timeout=0.5, return_when=FIRST_COMPLETED
-                        )
-                        while not queue.empty():
-                            bar.message(queue.get())
-                        for f in finished:
-                            results[futs[f]] = f.result()
-                    while not queue.empty():
-                        bar.message(queue.get())
-    finally:
-        bar.close()
-    wall = time.monotonic() - t0
-    mets = [m for i in range(len(chunks)) for m in results[i][0]]
-    recs = (
-        [r for i in range(len(chunks)) for r in results[i][1]] if keep_records else None
-    )
     config = {
         "scenario": scenario,
         "policy": policy,
@@ -752,4 +873,92 @@ def evaluate(
     }
     if runner is not None:
         config["backend"] = str(getattr(runner, "name", type(runner).__name__))
-    return EvaluationResult(config, mets, aggregate(mets), recs, wall)
+    store, done = None, {}
+    if out_dir is not None:
+        key = {k: v for k, v in config.items() if k not in RUN_KEYS}
+        key["provenance"] = {
+            k: v for k, v in key["provenance"].items() if k != "command"
+        }
+        store = ChunkStore(out_dir, key, resume)
+        done = store.load()
+        if keep_records and done:
+            raise ValueError("keep_records: the records of resumed chunks are gone")
+    elif resume:
+        raise ValueError("resume needs out_dir (the folder of the unfinished run)")
+    todo = [s for s in seeds if s not in done]
+    chunks = _chunks(todo, int(chunk_size))
+
+    bar = _Progress([len(c) for c in chunks], progress, f"{scenario}/{policy}")
+    t0 = time.monotonic()
+    results: dict[int, tuple] = {}
+
+    def finished(i: int, res: tuple) -> None:
+        results[i] = res
+        if store is not None:
+            store.save(chunks[i], res[0])
+
+    try:
+        if not chunks:
+            pass
+        elif runner is not None:
+            if "on_result" in inspect.signature(runner).parameters:
+                got = runner(spec, chunks, keep_records, bar, on_result=finished)
+            else:  # a runner of its own: its chunks are recorded at the end
+                got = runner(spec, chunks, keep_records, bar)
+            for i, res in dict(got).items():
+                if i not in results:
+                    finished(i, res)
+        elif n_workers == 1:
+            for i, ch in enumerate(chunks):
+                recs = run_episodes(
+                    spec,
+                    ch,
+                    lambda m: bar.update(m.success),
+                    lambda f, i=i: bar.tick(i, f),
+                )
+                finished(
+                    i,
+                    (
+                        [episode_metrics(r) for r in recs],
+                        recs if keep_records else None,
+                    ),
+                )
+        else:
+            items = list(enumerate(chunks))
+            for attempt in (1, 2):
+                lost = _pool_run(spec, items, n_workers, keep_records, bar, finished)
+                if not lost:
+                    break
+                held = _held([chunks[i] for i in lost])
+                if attempt == 2:
+                    raise RuntimeError(
+                        f"a worker process died again flying seeds {held}; the other "
+                        "chunks are saved"
+                        + (f" in {store.dir} (rerun with --resume)" if store else "")
+                    )
+                print(
+                    f"warning: a worker process died (killed or out of memory); "
+                    f"flying seeds {held} again",
+                    file=sys.stderr,
+                )
+                items = [(i, chunks[i]) for i in lost]
+    finally:
+        bar.close()
+    wall = time.monotonic() - t0
+    by_seed = dict(done)
+    for i, ch in enumerate(chunks):
+        by_seed.update(zip(ch, results[i][0], strict=True))
+    missing = [s for s in seeds if s not in by_seed]
+    if missing:  # never a result that silently lacks seeds
+        raise RuntimeError(f"evaluation lost seeds {_held([missing])}")
+    mets = [by_seed[s] for s in seeds]
+    recs = (
+        [r for i in range(len(chunks)) for r in results[i][1]] if keep_records else None
+    )
+    if done:
+        config["resumed"] = {"seeds_done_before": len(done)}
+    out = EvaluationResult(config, mets, aggregate(mets), recs, wall)
+    if store is not None:
+        out.write(out_dir)
+        store.finish()
+    return out

@@ -134,8 +134,11 @@ class RayChunkRunner:
         chunks: Sequence[Sequence[int]],
         keep_records: bool,
         bar: Any,
+        on_result: Any = None,
     ) -> dict[int, tuple]:
-        """Fly ``chunks`` as Ray tasks; ``{chunk index: (metrics, records)}``."""
+        """Fly ``chunks`` as Ray tasks; ``{chunk index: (metrics, records)}``;
+        ``on_result(index, result)`` is called as each chunk arrives (the harness
+        records it for ``--resume``)."""
         ray = import_ray()
         if not ray.is_initialized():
             init_ray()
@@ -166,6 +169,8 @@ class RayChunkRunner:
                 drain()
                 for r in ready:
                     results[refs[r]] = ray.get(r)
+                    if on_result is not None:
+                        on_result(refs[r], results[refs[r]])
             drain()
         except BaseException:
             for r in pending:

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from uav_subsume_env._atomic import atomic_path
 from uav_subsume_env.envs.core import CRASH_NAMES
 
 __all__ = ["COLLISION_NAMES", "EpisodeRecord", "RecordBuilder"]
@@ -186,8 +187,11 @@ class EpisodeRecord:
             "meta": self.meta,
         }
         arrays["header"] = np.array(json.dumps(header))
-        np.savez_compressed(path, **arrays)
-        return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
+        if path.suffix != ".npz":  # numpy's rule: the name gets .npz
+            path = path.with_suffix(path.suffix + ".npz")
+        with atomic_path(path) as tmp:
+            np.savez_compressed(tmp, **arrays)
+        return path
 
     @classmethod
     def load(cls, path: str | Path) -> EpisodeRecord:

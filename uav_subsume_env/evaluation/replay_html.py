@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from uav_subsume_env._atomic import atomic_write_text
+
 from .figures import _BUILDING_EDGE, _BUILDING_FACE, uav_colors
 from .metrics import SAFETY_LIMITS, episode_metrics
 from .record import COLLISION_NAMES, EpisodeRecord
@@ -493,5 +495,5 @@ def write_html_replay(
         three=_script_safe(_static("three.replay.min.js")),
         app=_script_safe(_static("replay.js")),
     )
-    path.write_text(page, encoding="utf-8")
+    atomic_write_text(path, page)
     return path

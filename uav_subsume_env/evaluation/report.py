@@ -9,6 +9,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from uav_subsume_env._atomic import atomic_path, atomic_write_text
+
 from .metrics import EpisodeMetrics, _jsonable
 
 __all__ = ["format_table", "write_results", "uav_rows", "episode_rows"]
@@ -74,7 +76,7 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
     keys: list[str] = []
     for r in rows:
         keys += [k for k in r if k not in keys]
-    with path.open("w", newline="") as f:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
         for r in rows:
@@ -101,7 +103,7 @@ def write_results(
         "aggregate": summary,
         "episodes": [e.to_dict() for e in episodes],
     }
-    paths["json"].write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    atomic_write_text(paths["json"], json.dumps(doc, indent=2, allow_nan=False) + "\n")
     _write_csv(paths["uav_csv"], uav_rows(episodes))
     _write_csv(paths["episode_csv"], episode_rows(episodes))
     return paths
