@@ -107,8 +107,11 @@ def test_existing_cluster_by_address(ray_local, tmp_path):
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     doc = json.loads((out / "summary.json").read_text())
-    here = json.loads(res.write(tmp_path / "here")["json"].read_text())
-    assert doc["config"]["backend"] == here["config"]["backend"] == "ray"
+    paths = res.write(tmp_path / "here")
+    here = json.loads(paths["json"].read_text())
+    # how it ran (run.json) says ray; what was computed (summary.json) is the same
+    run = json.loads((out / "run.json").read_text())
+    assert run["backend"] == json.loads(paths["run"].read_text())["backend"] == "ray"
     assert doc["episodes"] == here["episodes"]
 
 
@@ -132,7 +135,9 @@ def test_cli_backend_ray(ray_local, tmp_path):
         k: json.loads((tmp_path / k / "summary.json").read_text())
         for k in ("local", "ray")
     }
-    assert docs["ray"]["config"]["backend"] == "ray"
+    assert json.loads((tmp_path / "ray" / "run.json").read_text())["backend"] == "ray"
+    assert "backend" not in docs["ray"]["config"]
+    assert docs["ray"]["config"] == docs["local"]["config"]  # the same question
     for key in ("aggregate", "episodes"):
         assert docs["ray"][key] == docs["local"][key]
     for name in ("episodes.csv", "uavs.csv"):
@@ -175,3 +180,49 @@ def test_backend_ray_without_ray_is_a_clear_error(monkeypatch, tmp_path, capsys)
     )
     assert rc == 2
     assert "needs Ray" in capsys.readouterr().err
+
+
+def test_ray_evaluation_killed_and_resumed(ray_local, tmp_path):
+    """Issue 15 with ``--backend ray``: a driver killed with SIGKILL once a chunk is
+    recorded; ``--resume`` through Ray ends with the files of an uninterrupted Ray
+    run, byte for byte."""
+    import subprocess
+    import sys
+    import time
+
+    addr = ray_local.get_runtime_context().gcs_address
+    args = [
+        "evaluate",
+        "--backend",
+        "ray",
+        "--ray-address",
+        addr,
+        "--scenario",
+        "trap",
+        "--episodes",
+        "4",
+        "--time-limit",
+        "3",
+        "--chunk-size",
+        "1",
+        "--quiet",
+    ]
+    ref, out = tmp_path / "ref", tmp_path / "killed"
+    assert main([*args, "--out", str(ref)]) == 0
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uav_subsume_env.cli", *args, "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    t0 = time.monotonic()
+    while not list((out / ".partial").glob("chunk_*.pkl")):
+        assert proc.poll() is None, proc.communicate()[1][-2000:]
+        assert time.monotonic() - t0 < 600
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    assert main([*args, "--resume", "--out", str(out)]) == 0
+    for name in ("summary.json", "uavs.csv", "episodes.csv"):
+        assert (out / name).read_bytes() == (ref / name).read_bytes()
+    assert not (out / ".partial").exists()
