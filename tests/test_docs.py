@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import json
 import re
+import subprocess
 import sys
 from pathlib import Path
 
@@ -58,12 +60,21 @@ def _observation_rows(page: str) -> list[list[str]]:
 
 
 def test_every_scenario_has_a_page_in_the_nav(pages):
-    from uav_subsume_env.envs import list_scenarios
-
-    names = list_scenarios()
+    # the scenarios a user sees (a fresh process: tests register scenarios of their
+    # own in this one, which the generator then pages too, but the nav need not list)
+    out = subprocess.check_output(
+        [
+            sys.executable,
+            "-c",
+            "import json; from uav_subsume_env.envs import list_scenarios; "
+            "print(json.dumps(list(list_scenarios())))",
+        ],
+        text=True,
+    )
+    names = json.loads(out.strip().splitlines()[-1])
     assert names
     nav = (ROOT / "mkdocs.yml").read_text(encoding="utf-8")
-    assert set(pages) == {f"envs/{n}.md" for n in names} | {"envs/index.md"}
+    assert set(pages) >= {f"envs/{n}.md" for n in names} | {"envs/index.md"}
     for n in names:
         assert f"envs/{n}.md" in nav, f"envs/{n}.md is not in the nav of mkdocs.yml"
         assert f"]({n}.md)" in pages["envs/index.md"]
