@@ -63,7 +63,7 @@ from typing import Any
 
 from uav_subsume_env._atomic import atomic_write_text
 
-from .config import EnvSection, EvalSection
+from .config import EnvSection, EvalSection, read_config_file, set_nested
 from .final_eval import final_evaluation
 
 __all__ = [
@@ -199,48 +199,12 @@ def benchmarl_config_from_dict(d: Mapping[str, Any]) -> BenchmarlConfig:
 
 def load_benchmarl_config(path: str | Path) -> BenchmarlConfig:
     """Read a ``.toml`` or ``.json`` BenchMARL training config."""
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"no config file at {str(p)!r}")
-    if p.suffix == ".toml":
-        try:
-            import tomllib
-        except ModuleNotFoundError:  # Python 3.10
-            import tomli as tomllib  # type: ignore[no-redef]
-        try:
-            data = tomllib.loads(p.read_text())
-        except tomllib.TOMLDecodeError as e:
-            raise ValueError(f"{p.name}: {e}") from None
-    elif p.suffix == ".json":
-        try:
-            data = json.loads(p.read_text())
-        except ValueError as e:
-            raise ValueError(f"{p.name}: {e}") from None
-    else:
-        raise ValueError(f"config must be .toml or .json, got {p.name!r}")
-    data.setdefault("name", p.stem)
-    return benchmarl_config_from_dict(data)
+    return benchmarl_config_from_dict(read_config_file(path))
 
 
 def _apply_sets(cfg: BenchmarlConfig, sets: list[str]) -> BenchmarlConfig:
     """``key.sub=value`` strings (value parsed as JSON, else a string)."""
-    d = cfg.to_dict()
-    for s in sets:
-        key, sep, raw = s.partition("=")
-        if not sep:
-            raise ValueError(f"--set expects key=value, got {s!r}")
-        try:
-            val = json.loads(raw)
-        except ValueError:
-            val = raw
-        node = d
-        parts = key.strip().split(".")
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):
-                raise ValueError(f"--set {key}: {p!r} is not a section")
-        node[parts[-1]] = val
-    return benchmarl_config_from_dict(d)
+    return benchmarl_config_from_dict(set_nested(cfg.to_dict(), sets))
 
 
 def _resolve_device(device: str) -> str:

@@ -185,30 +185,35 @@ def config_from_dict(d: Mapping[str, Any]) -> TrainConfig:
     return TrainConfig(**d, env=EnvSection(**env), eval=EvalSection(**ev))
 
 
-def load_config(path: str | Path) -> TrainConfig:
-    """Read a ``.toml`` or ``.json`` training config."""
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """The dict of a ``.toml`` or ``.json`` config file, ``name`` defaulting to its
+    stem; one-line errors for a missing file, a bad suffix or bad syntax."""
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"no config file at {str(p)!r}")
-    text = p.read_text()
     if p.suffix == ".toml":
         try:
             import tomllib
         except ModuleNotFoundError:  # Python 3.10
             import tomli as tomllib  # type: ignore[no-redef]
-        data = tomllib.loads(text)
+        try:
+            data = tomllib.loads(p.read_text())
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"{p.name}: {e}") from None
     elif p.suffix == ".json":
-        data = json.loads(text)
+        try:
+            data = json.loads(p.read_text())
+        except ValueError as e:
+            raise ValueError(f"{p.name}: {e}") from None
     else:
         raise ValueError(f"config must be .toml or .json, got {p.name!r}")
     data.setdefault("name", p.stem)
-    return config_from_dict(data)
+    return data
 
 
-def apply_overrides(cfg: TrainConfig, sets: list[str]) -> TrainConfig:
-    """Apply ``key.sub=value`` strings (value parsed as JSON, else a string)."""
-    d = cfg.to_dict()
-    d["checkpoint"] = {"every": d.pop("checkpoint_every")}
+def set_nested(d: dict[str, Any], sets: list[str]) -> dict[str, Any]:
+    """Apply ``key.sub=value`` strings to the nested dict ``d`` in place (value
+    parsed as JSON, else a string); returns ``d``."""
     for s in sets:
         key, sep, raw = s.partition("=")
         if not sep:
@@ -224,4 +229,16 @@ def apply_overrides(cfg: TrainConfig, sets: list[str]) -> TrainConfig:
             if not isinstance(node, dict):
                 raise ValueError(f"--set {key}: {p!r} is not a section")
         node[parts[-1]] = val
-    return config_from_dict(d)
+    return d
+
+
+def load_config(path: str | Path) -> TrainConfig:
+    """Read a ``.toml`` or ``.json`` training config."""
+    return config_from_dict(read_config_file(path))
+
+
+def apply_overrides(cfg: TrainConfig, sets: list[str]) -> TrainConfig:
+    """Apply ``key.sub=value`` strings (value parsed as JSON, else a string)."""
+    d = cfg.to_dict()
+    d["checkpoint"] = {"every": d.pop("checkpoint_every")}
+    return config_from_dict(set_nested(d, sets))
