@@ -56,3 +56,23 @@ def test_register_with_argument():
     assert "test_reg" in policy_names()
     load_policy("test_reg:some/model.zip", _FakeEnv())
     assert seen["arg"] == "some/model.zip"
+
+
+def test_learned_policy_warns_when_flown_with_other_layers():
+    from types import SimpleNamespace
+
+    import pytest
+
+    from uav_subsume_env.evaluation.learned import warn_other_layers
+
+    env = SimpleNamespace(layers=("waypoint", "residual", "collision"))
+    with pytest.warns(
+        UserWarning, match=r"rllib policy m\.zip was trained with layers"
+    ):
+        warn_other_layers("rllib", "m.zip", ["waypoint", "collision", "residual"], env)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the same layers, or none known: silent
+        warn_other_layers("sb3", "m.zip", list(env.layers), env)
+        warn_other_layers("sb3", "m.zip", None, env)

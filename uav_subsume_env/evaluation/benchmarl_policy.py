@@ -32,14 +32,13 @@ import json
 import pickle
 import re
 import types
-import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .learned import ArrayPolicy
+from .learned import ArrayPolicy, warn_other_layers
 
 __all__ = [
     "MANIFEST",
@@ -271,15 +270,7 @@ class BenchMARLPolicy(ArrayPolicy):
         trained = self.manifest.get("layers") or dict(
             self.task.config.get("overrides") or {}
         ).get("layers")
-        layers = getattr(base, "layers", None)
-        if trained is not None and layers is not None:
-            if tuple(trained) != tuple(layers):
-                warnings.warn(
-                    f"benchmarl policy {self.path} was trained with layers "
-                    f"{tuple(trained)}, the env has {tuple(layers)} (pass the same "
-                    "layers to evaluate it as trained)",
-                    stacklevel=2,
-                )
+        warn_other_layers("benchmarl", self.path, trained, base)
 
     def _forward(self, rows: NDArray) -> NDArray:
         """(N, A) actions of one group-sized (N, D) block."""

@@ -898,7 +898,7 @@ def evaluate(
             store.save(chunks[i], res[0])
 
     try:
-        if not chunks:
+        if not chunks:  # every seed came from the resumed run
             pass
         elif runner is not None:
             if "on_result" in inspect.signature(runner).parameters:

@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "warn_other_layers",
     "ArrayPolicy",
     "SB3Policy",
     "RandomResidualPolicy",
@@ -135,6 +136,22 @@ def load_sb3_model(path: str | Path, algo: str | None = None, device: str = "cpu
     raise ValueError(f"sb3 policy: could not load {str(p)!r}: " + "; ".join(errors))
 
 
+def warn_other_layers(kind: str, path: Any, trained: Any, env: Any) -> None:
+    """Warn (once per load) when a learned policy of ``kind`` ("sb3", "rllib",
+    "benchmarl") at ``path`` was trained with other guidance layers than ``env``
+    flies: a residual slot's meaning depends on the layers around it."""
+    layers = getattr(env, "layers", None)
+    if trained is None or layers is None or tuple(trained) == tuple(layers):
+        return
+    import warnings
+
+    warnings.warn(
+        f"{kind} policy {path} was trained with layers {tuple(trained)}, the env has "
+        f"{tuple(layers)} (pass the same layers to evaluate it as trained)",
+        stacklevel=3,
+    )
+
+
 def trained_layers(policy: str) -> tuple[str, ...] | None:
     """The guidance layers a policy spec was trained with, from its sidecar
     (``sb3:PATH`` only), or None: what :func:`~uav_subsume_env.evaluation.evaluate`
@@ -194,21 +211,7 @@ class SB3Policy(ArrayPolicy):
                 f"env's {self.action_space.shape}"
             )
         self._obs_dtype = mo.dtype
-        trained = self.meta.get("layers")
-        layers = getattr(base, "layers", None)
-        if (
-            trained is not None
-            and layers is not None
-            and tuple(trained) != tuple(layers)
-        ):
-            import warnings
-
-            warnings.warn(
-                f"sb3 policy {self.path} was trained with layers {tuple(trained)}, the "
-                f"env has {tuple(layers)} (pass the same layers to evaluate it as "
-                "trained)",
-                stacklevel=2,
-            )
+        warn_other_layers("sb3", self.path, self.meta.get("layers"), base)
 
     def act_array(self, obs: NDArray) -> NDArray:
         """(n, A) model actions (clipped to the Box by SB3's ``predict``).

@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 
 from uav_subsume_env.envs.rllib import SHARED_POLICY_ID
 
-from .learned import ArrayPolicy
+from .learned import ArrayPolicy, warn_other_layers
 
 __all__ = [
     "SIDECAR",
@@ -164,18 +164,7 @@ class RLlibPolicy(ArrayPolicy):
         self.clip_actions = bool(self.meta.get("clip_actions", False))
         self._low = np.asarray(self.action_space.low, np.float64)
         self._high = np.asarray(self.action_space.high, np.float64)
-        trained = self.meta.get("layers")
-        layers = getattr(base, "layers", None)
-        if trained is not None and layers is not None:
-            if tuple(trained) != tuple(layers):
-                import warnings
-
-                warnings.warn(
-                    f"rllib policy {self.path} was trained with layers "
-                    f"{tuple(trained)}, the env has {tuple(layers)} (pass the same "
-                    "layers to evaluate it as trained)",
-                    stacklevel=2,
-                )
+        warn_other_layers("rllib", self.path, self.meta.get("layers"), base)
 
     def mean_action(self, obs: NDArray) -> NDArray:
         """(n, A) means of the module's action distribution (module space)."""
