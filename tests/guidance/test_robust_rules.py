@@ -23,10 +23,10 @@ from uav_subsume_env.rotations import quat_from_euler, quat_rotate
 DT = 0.01
 
 
-def _governed_turn(ff_guard: float, steps: int = 30) -> float:
+def _governed_turn(ff_guard: float, steps: int = 30, **cfg_kw) -> float:
     """Reference course change [rad] when the target is 60 deg to the right and its
     rate 90 deg/s to the left (the Lemma 2 tangent sliding round a corner)."""
-    cfg = GuidanceConfig(governor=GovernorConfig(ff_guard=ff_guard))
+    cfg = GuidanceConfig(governor=GovernorConfig(ff_guard=ff_guard), **cfg_kw)
     gov = ReferenceGovernor(cfg, 1)
     chi0 = 0.0
     x_w = np.array([[1.0, 0.0, 0.0]])
@@ -46,6 +46,8 @@ def test_feedforward_never_turns_against_the_error():
     # paper_literal passes q_nd through: no governor, no guard
     cfg = GuidanceConfig(paper_literal=True)
     assert cfg.governor.ff_guard > 0.0
+    turn = _governed_turn(math.radians(10.0), steps=1, paper_literal=True)
+    assert turn == pytest.approx(math.radians(60.0), abs=1e-9)  # q_nd as it is
     with pytest.raises(ValueError, match="ff_guard"):
         GovernorConfig(ff_guard=-0.1)
     with pytest.raises(ValueError, match="allowed keys"):
