@@ -18,6 +18,7 @@ exclude_docs: |
   __pycache__/
   /results/rl/
   /results/issue13/
+  /results/issue16/
   /figures/results/
   /figures/*.pdf
 
@@ -104,6 +105,8 @@ nav:
       - trap: envs/trap.md
       - geojson: envs/geojson.md
       - manhattan: envs/manhattan.md
+      - nofly: envs/nofly.md
+      - formation: envs/formation.md
   - Physics and guidance:
       - Frames and conventions: concepts/frames.md
       - Equations of motion: concepts/dynamics.md
@@ -118,6 +121,7 @@ nav:
       - Train with BenchMARL: how-to/train-benchmarl.md
       - Add a city: how-to/add-city.md
       - Add a layer: how-to/add-layer.md
+      - Write your own layer: how-to/user-layer.md
   - Results:
       - Reproducing the paper: results/reproduction.md
       - Residual RL: results/residual-rl.md

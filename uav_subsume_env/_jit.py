@@ -31,12 +31,23 @@ this project's kernels are affected: the level is set while one of them compiles
 restored after (Numba's machine-code generator keeps the process's level).
 
 With ``NUMBA_DISABLE_JIT=1`` the same source runs as plain Python.
+
+The on-disk cache (unless ``NUMBA_CACHE_DIR`` is set) lives in a folder named by a hash
+of every source file of the package (:func:`cache_dir`): Numba checks only the
+timestamp of a kernel's own file, while the machine code it caches holds that of every
+kernel it calls (inlined or linked in), so after an edit of ``guidance/subsumption.py``
+the driver in ``envs/core.py`` would load from the cache with the old guidance in it.
+Any change of any source starts a fresh cache (one full compile); of the older folders
+of the same checkout the newest stays (a process still running it), the rest go.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
+import shutil
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 from numba import njit
@@ -47,6 +58,44 @@ F = TypeVar("F", bound=Callable)
 
 #: LLVM optimisation level of the project's kernels (NUMBA_OPT, if set, wins)
 OPT_LEVEL = 1
+
+_PACKAGE = Path(__file__).resolve().parent
+
+
+def source_hash() -> str:
+    """A hash of every ``.py`` file of the package (names and contents)."""
+    h = hashlib.sha1()
+    for path in sorted(_PACKAGE.rglob("*.py")):
+        h.update(path.relative_to(_PACKAGE).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    """The Numba cache folder of these sources: ``__pycache__/numba-<hash>`` beside
+    the package, or under ``~/.cache/uav_subsume_env`` where the package cannot be
+    written; of the other ``numba-*`` folders there the newest stays, the rest go."""
+    name = f"numba-{source_hash()}"
+    for base in (_PACKAGE / "__pycache__", Path.home() / ".cache" / "uav_subsume_env"):
+        try:
+            base.mkdir(parents=True, exist_ok=True)
+            (base / name).mkdir(exist_ok=True)
+        except OSError:
+            continue
+        if os.access(base / name, os.W_OK):
+            (base / name).touch()
+            others = sorted(
+                (p for p in base.glob("numba-*") if p.name != name),
+                key=lambda p: p.stat().st_mtime,
+            )
+            for old in others[:-1]:  # the newest other one stays (a running process)
+                shutil.rmtree(old, ignore_errors=True)
+            return base / name
+    return _PACKAGE / "__pycache__" / name
+
+
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    config.CACHE_DIR = str(cache_dir())
 
 
 class _Opt1Compiler(Compiler):
@@ -82,3 +131,16 @@ def kernel(fn: F) -> F:
 def kernel_inline(fn: F) -> F:
     """:func:`kernel`, inlined into its callers at the Numba IR level (see above)."""
     return njit(**_FLAGS, inline="always")(fn)
+
+
+def entry_point(dispatcher: Any, args: tuple) -> Callable:
+    """The compiled entry point of ``dispatcher`` for the Numba types of ``args``
+    (compiled, or loaded from the cache, once); the dispatcher itself with
+    ``NUMBA_DISABLE_JIT=1``. Calling it skips the dispatcher's typing of every
+    argument (~0.3 us per array); valid while the arguments keep their types."""
+    over = getattr(dispatcher, "overloads", None)
+    if over is None:  # NUMBA_DISABLE_JIT=1: plain Python
+        return dispatcher
+    key = tuple(dispatcher.typeof_pyval(a) for a in args)
+    dispatcher.compile(key)  # or load it from the cache; no-op when compiled
+    return over[key].entry_point

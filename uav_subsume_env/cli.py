@@ -26,7 +26,7 @@ from typing import Any, NoReturn
 
 from uav_subsume_env import demo
 from uav_subsume_env._atomic import atomic_write_text
-from uav_subsume_env.overrides import parse_override
+from uav_subsume_env.overrides import add_import_option, import_modules, parse_override
 
 #: One-line descriptions of the built-in scenarios (others: built from their fields).
 SCENARIO_DESCRIPTIONS: dict[str, str] = {
@@ -98,7 +98,8 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--scenario",
         default="paper",
-        help="registered scenario name (see 'uav-subsume scenarios'); default paper",
+        help="registered scenario name (see 'uav-subsume scenarios') or a .json file "
+        "written by Scenario.save; default paper",
     )
     pols = ", ".join(policy_names())
     p.add_argument(
@@ -136,6 +137,12 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
         help="any other scenario field, e.g. --set r_uav=15 (repeatable; VALUE is "
         "JSON when it parses)",
     )
+    add_import_option(
+        p,
+        "a module that registers guidance layers or scenarios, e.g. --import "
+        "mylab.layers --set "
+        '\'layers=["waypoint","mylayer","collision","ground","wind"]\'',
+    )
     p.add_argument(
         "--engine",
         choices=("auto", "env", "batched"),
@@ -168,6 +175,11 @@ def _check_scenario(name: str) -> None:
     from uav_subsume_env.envs.scenario import list_scenarios
 
     names = list_scenarios()
+    if name.endswith(".json") and name not in names:  # a saved Scenario: check it
+        from uav_subsume_env.envs.scenario import Scenario
+
+        Scenario.load(name)
+        return
     if name not in names:
         raise ValueError(f"unknown scenario {name!r}; registered: {', '.join(names)}")
 
@@ -596,6 +608,7 @@ def main(argv: list[str] | None = None) -> int:
     if extra and not getattr(args, "any_arguments", False):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
+        import_modules(getattr(args, "imports", None) or ())
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print(f"uav-subsume {args.command}: interrupted", file=sys.stderr)

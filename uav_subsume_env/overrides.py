@@ -35,3 +35,31 @@ def parse_override(text: str) -> tuple[str, Any]:
     if isinstance(parsed, list):
         parsed = tuple(parsed)
     return key.strip(), parsed
+
+
+def add_import_option(p: argparse.ArgumentParser, what: str) -> None:
+    """``--import MODULE`` (repeatable, into ``imports``): modules to import first,
+    e.g. one that registers guidance layers; ``what`` ends the help text."""
+    p.add_argument(
+        "--import",
+        action="append",
+        default=[],
+        metavar="MODULE",
+        dest="imports",
+        help=f"import MODULE first (repeatable): {what}",
+    )
+
+
+def import_modules(modules: list[str] | tuple[str, ...]) -> None:
+    """Import each module of ``--import``.
+
+    Raises:
+        ValueError: one that does not import (one line, naming it).
+    """
+    import importlib
+
+    for module in modules or ():
+        try:
+            importlib.import_module(module)
+        except ImportError as e:
+            raise ValueError(f"--import {module}: {e}") from None

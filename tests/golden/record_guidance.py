@@ -278,6 +278,7 @@ SKIP = (
     "waypoints_n", "R_sw", "count", "q_nd", "w_nd_d", "layers", "q_layers", "w_layers",
     "uav",  # the "uav" layer's state (issue 13): not in the paper's layers
     "climb",  # the collision latch's climb-over flag (issue 13)
+    "user_state", "user_t", "user_hold",  # registered layers' state (issue 16)
 )  # fmt: skip
 #: The paper's four layers, what the numpy engine's DEFAULT_LAYERS were.
 PAPER = ("waypoint", "collision", "ground", "wind")

@@ -32,7 +32,7 @@ arrays (first axis = aircraft). :class:`Autopilot` is
 the batched public API over a compiled loop of it; its ``params`` and ``state`` are
 what a compiled driver passes to the kernel directly. Every aircraft sees the same
 operations whatever n is, so a batch gives bitwise the same commands as single runs.
-The driver calls it once per env and substep for the env's aircraft.
+The driver calls it once per substep for the aircraft of a chunk of envs.
 """
 
 from __future__ import annotations
@@ -320,8 +320,8 @@ def autopilot_step_k(
     """Control command of each aircraft i0 <= i < i1 for one step (PHYSICS §5.1-5.5),
     one at a time; every input is an n-first array ``<name>_rows`` whose row i the
     law reads as ``<name>`` (the loop is inside the kernel so that the driver makes
-    one call per env and substep, not one per aircraft: an out-of-line call copies
-    ~370 machine words of arguments).
+    one call per chunk of envs and substep, not one per aircraft: an out-of-line
+    call copies ~370 machine words of arguments).
 
     Args:
         ap: :class:`AutopilotParams`.

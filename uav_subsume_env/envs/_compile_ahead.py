@@ -58,7 +58,7 @@ def signatures(sim: Any) -> list[tuple[Any, tuple]]:
     calls = [
         (guidance_step_k, (
             g.params, g.codes, g.slots, sens, i, i, dt, g.kstate, st.zero_res,
-            st.Vd_base, gout,
+            g.user, st.Vd_base, gout,
         )),
         (governor_step_k, (
             gv.params, gv.kstate, i, i, dt, sens.Va, sens.x_w_n, gout.q_nd,

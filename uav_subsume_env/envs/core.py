@@ -3,8 +3,11 @@
 Flat aircraft axis n = E * U, env-major: aircraft ``k = e * U + u``. Nothing here knows
 PettingZoo or Gymnasium. One compiled driver (:func:`_run`) runs K substeps of every
 env in one call: envs in parallel (threads over blocks of envs; the compiled kernels
-release the GIL), their UAVs in order inside, each
-substep per aircraft (ARCHITECTURE.md "One env step, as data")::
+release the GIL), and inside a thread chunks of ``_CHUNK`` envs, each chunk through
+its K substeps with one call of each per-aircraft kernel (guidance, governor,
+autopilot, RK4) for all the chunk's aircraft and the env-coupled parts (collisions,
+wind, sensing) env by env; envs share no mutable state, so the chunking changes no
+result. Each substep per aircraft (ARCHITECTURE.md "One env step, as data")::
 
     sensors   (from the end of the previous substep / reset, see below)
     guidance  q_nd, w_nd_d = compose(layers, sensors, residuals)      eqs. 18-19
@@ -60,7 +63,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uav_subsume_env._jit import kernel, kernel_inline
+from uav_subsume_env._jit import entry_point, kernel, kernel_inline
 from uav_subsume_env.dynamics import fixedwing as fw
 from uav_subsume_env.dynamics.airframe import AEROSONDE_50, Airframe
 from uav_subsume_env.dynamics.autopilot import (
@@ -239,6 +242,20 @@ class SimConfig:
             descent_aware=g.building_climb and not g.paper_literal,
             speed_ref=g.Vd if g.detect_speed_scaled and not g.paper_literal else 0.0,
         )
+
+
+class KernelArrays(NamedTuple):
+    """:meth:`Simulator.kernel_arrays`: x (n, 13), wind_n (n, 3), sens (the
+    :class:`~uav_subsume_env.guidance.Sensors`), agl (n,), delta (n, 4), alive (n,)
+    bool, steps (E,) int64."""
+
+    x: FloatArray
+    wind_n: FloatArray
+    sens: Sensors
+    agl: FloatArray
+    delta: FloatArray
+    alive: BoolArray
+    steps: IntArray
 
 
 class Obstacle(NamedTuple):
@@ -525,39 +542,45 @@ def _out_of_envelope(cp, x):
     return v2 > cp.v_max * cp.v_max or w2 > cp.w_max * cp.w_max
 
 
+#: envs per chunk of the driver: each per-aircraft kernel is called once per substep
+#: for the chunk's aircraft instead of once per env (its NamedTuple arguments are
+#: copied per call); 1,024 envs x 7 UAVs ran ~1.17x faster with 8 than with 1
+#: (benchmarks/README.md), while a chunk's state still fits the caches
+_CHUNK = 8
+
+
 @kernel
 def _run_envs(
     e_start, e_stop, K, k0, clear_acc, mode, shadow, propagate, margins, cp, af, ap,
-    aks, gp, codes, slots, gks, gout, gvp, govks, ref, dp, wst, noise, pos, m, box, st,
-    sens, residuals, Vd, q_cmd, w_cmd, w_dot_cmd, surfaces,
+    aks, gp, codes, slots, gks, ul, gout, gvp, govks, ref, dp, wst, noise, pos, m, box,
+    st, sens, residuals, Vd, q_cmd, w_cmd, w_dot_cmd, surfaces,
 ):  # fmt: skip
-    """K substeps of envs [e_start, e_stop), one env after the other (see the module
-    docstring for one substep); k0: index of the first substep in the command
+    """K substeps of envs [e_start, e_stop), in chunks of ``_CHUNK`` envs (see the
+    module docstring for one substep); k0: index of the first substep in the command
     (attitude propagation); clear_acc: start the StepSummary accumulators anew.
 
     The driver's one entry, with the env loop in it: each compiled entry links,
     optimises and emits again the machine code of every kernel it calls, so a
     separate per-env kernel under it was one more copy of the whole driver to compile.
     """
-    for e in range(e_start, e_stop):
-        U, dt = cp.n_uavs, cp.dt
-        e0 = e * U
+    U, dt = cp.n_uavs, cp.dt
+    for c0 in range(e_start, e_stop, _CHUNK):
+        c1 = min(c0 + _CHUNK, e_stop)
         if clear_acc:
-            for u in range(U):
-                i = e0 + u
+            for i in range(c0 * U, c1 * U):
                 st.acc_crashed[i] = False
                 st.acc_arrived[i] = False
                 st.acc_margin[i] = 0.0
         for kk in range(K):
             k = k0 + kk
-            # guidance -> governor -> autopilot -> RK4: one call each for the env's UAVs
-            i0, i1 = e0, e0 + U
+            # guidance -> governor -> autopilot -> RK4: one call each for the chunk
+            i0, i1 = c0 * U, c1 * U
             if mode == _MODE_GUIDANCE or shadow:
                 # the shadow describes the baseline: no residuals, its own speed
                 base = mode == _MODE_GUIDANCE
                 guidance_step_k(
                     gp, codes, slots, sens, i0, i1, dt, gks,
-                    residuals if base else st.zero_res,
+                    residuals if base else st.zero_res, ul,
                     Vd if base else st.Vd_base, gout,
                 )  # fmt: skip
                 governor_step_k(
@@ -610,63 +633,65 @@ def _run_envs(
                     st.out_env[i] = True
                     for j in range(13):
                         st.x[i, j] = st.x_prev[i, j]
-            # events of the env: swept collisions, arrivals, the envelope
-            sl = slice(e0, e0 + U)
-            collisions_k(
-                m, st.x_prev[sl, 0:3], st.x[sl, 0:3], st.live[sl], cp.dmin,
-                cp.uav_collisions, st.col_kind[sl], st.col_other[sl], st.col_t[sl],
-                st.col_p[sl],
-            )  # fmt: skip
-            t_env = st.steps[e] * dt
-            for u in range(U):
-                i = e0 + u
-                live = st.live[i]
-                crashed = live and st.col_kind[i] != COLLISION_NONE
-                if crashed:
-                    st.kind[i] = st.col_kind[i]
-                    st.other[i] = st.col_other[i]
-                    st.t_hit[i] = t_env + st.col_t[i] * dt
-                    for j in range(3):
-                        st.x[i, j] = st.col_p[i, j]
-                elif live and st.out_env[i]:
-                    crashed = True
-                    st.kind[i] = CRASH_ENVELOPE
-                    st.other[i] = -1
-                    st.t_hit[i] = t_env + dt
-                st.alive[i] = live and not crashed
-                st.arrived[i] = st.arrived[i] or st.new_arr[i]
-                st.crashed_now[i] = crashed
-                st.arrived_now[i] = st.new_arr[i]
-                keep = st.alive[i] or crashed
-                for j in range(4):
-                    st.delta[i, j] = st.delta_cmd[i, j] if keep else 0.0
-            st.steps[e] += 1
-            # wind for the next substep, with a low-passed airspeed
-            for u in range(U):
-                i = e0 + u
-                st.Va_s[i] = st.Va_s[i] + cp.va_alpha * (sens.Va[i] - st.Va_s[i])
-                h = max(height_above_ground_k(m, st.x[i, 0:3]), 0.0)
-                if dp.turbulence:
-                    dryden_update_k(dp, wst, i, dt, h, st.Va_s[i])
-                    dryden_advance_k(wst, i, noise[i, pos[i]])
-                    pos[i] += 1
-                dryden_wind_out_k(dp, wst, i, st.wind_n[i])
-            _sense_envs(e, e + 1, cp, m, box, gks, st, sens)
-            for u in range(U):
-                i = e0 + u
-                st.acc_crashed[i] = st.acc_crashed[i] or st.crashed_now[i]
-                st.acc_arrived[i] = st.acc_arrived[i] or st.arrived_now[i]
-                if margins[0] > 0.0 and (st.alive[i] or st.crashed_now[i]):
-                    wall = wall_clearance_k(m, st.x[i, 0:3])
-                    if not math.isfinite(wall):
-                        wall = math.inf
-                    d_uav = min_uav_distance_k(st.x[sl, 0:3], st.alive[sl], u)
-                    viol = (
-                        max(0.0, 1.0 - wall / margins[0])
-                        + max(0.0, 1.0 - st.agl[i] / margins[1])
-                        + max(0.0, 1.0 - d_uav / margins[2])
-                    )
-                    st.acc_margin[i] += viol * dt
+            for e in range(c0, c1):
+                e0 = e * U
+                # events of the env: swept collisions, arrivals, the envelope
+                sl = slice(e0, e0 + U)
+                collisions_k(
+                    m, st.x_prev[sl, 0:3], st.x[sl, 0:3], st.live[sl], cp.dmin,
+                    cp.uav_collisions, st.col_kind[sl], st.col_other[sl], st.col_t[sl],
+                    st.col_p[sl],
+                )  # fmt: skip
+                t_env = st.steps[e] * dt
+                for u in range(U):
+                    i = e0 + u
+                    live = st.live[i]
+                    crashed = live and st.col_kind[i] != COLLISION_NONE
+                    if crashed:
+                        st.kind[i] = st.col_kind[i]
+                        st.other[i] = st.col_other[i]
+                        st.t_hit[i] = t_env + st.col_t[i] * dt
+                        for j in range(3):
+                            st.x[i, j] = st.col_p[i, j]
+                    elif live and st.out_env[i]:
+                        crashed = True
+                        st.kind[i] = CRASH_ENVELOPE
+                        st.other[i] = -1
+                        st.t_hit[i] = t_env + dt
+                    st.alive[i] = live and not crashed
+                    st.arrived[i] = st.arrived[i] or st.new_arr[i]
+                    st.crashed_now[i] = crashed
+                    st.arrived_now[i] = st.new_arr[i]
+                    keep = st.alive[i] or crashed
+                    for j in range(4):
+                        st.delta[i, j] = st.delta_cmd[i, j] if keep else 0.0
+                st.steps[e] += 1
+                # wind for the next substep, with a low-passed airspeed
+                for u in range(U):
+                    i = e0 + u
+                    st.Va_s[i] = st.Va_s[i] + cp.va_alpha * (sens.Va[i] - st.Va_s[i])
+                    h = max(height_above_ground_k(m, st.x[i, 0:3]), 0.0)
+                    if dp.turbulence:
+                        dryden_update_k(dp, wst, i, dt, h, st.Va_s[i])
+                        dryden_advance_k(wst, i, noise[i, pos[i]])
+                        pos[i] += 1
+                    dryden_wind_out_k(dp, wst, i, st.wind_n[i])
+                _sense_envs(e, e + 1, cp, m, box, gks, st, sens)
+                for u in range(U):
+                    i = e0 + u
+                    st.acc_crashed[i] = st.acc_crashed[i] or st.crashed_now[i]
+                    st.acc_arrived[i] = st.acc_arrived[i] or st.arrived_now[i]
+                    if margins[0] > 0.0 and (st.alive[i] or st.crashed_now[i]):
+                        wall = wall_clearance_k(m, st.x[i, 0:3])
+                        if not math.isfinite(wall):
+                            wall = math.inf
+                        d_uav = min_uav_distance_k(st.x[sl, 0:3], st.alive[sl], u)
+                        viol = (
+                            max(0.0, 1.0 - wall / margins[0])
+                            + max(0.0, 1.0 - st.agl[i] / margins[1])
+                            + max(0.0, 1.0 - d_uav / margins[2])
+                        )
+                        st.acc_margin[i] += viol * dt
 
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}  # by thread count
@@ -781,6 +806,7 @@ class Simulator:
         self._ref = Reference.empty(n)
         self._has_out = False  # guidance_out / reference describe the last substep
         self._zeros = {
+            "Vd": np.full(n, float(gc.Vd)),  # read-only inputs of the driver
             "res": np.zeros((n, R, 3)),
             "n": np.zeros(n),
             "n4": np.zeros((n, 4)),
@@ -889,6 +915,15 @@ class Simulator:
         wind held over the next substep."""
         return self._ro(self._st.wind_n)
 
+    def kernel_arrays(self) -> KernelArrays:
+        """The live state arrays themselves, for compiled readers (the observation
+        builder): writable views of the simulator's own memory, valid until the next
+        reset. Do not write them."""
+        st = self._st
+        return KernelArrays(
+            st.x, st.wind_n, self._sens, st.agl, st.delta, st.alive, st.steps
+        )
+
     @property
     def air(self) -> fw.AirData:
         """Air data of the current state in the current wind."""
@@ -974,6 +1009,14 @@ class Simulator:
         if "gout" not in self._lazy:
             self._lazy["gout"] = self._gout.output(self.layers, copy=True)
         return self._lazy["gout"]
+
+    def baseline_arrays(self) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+        """The live (q_nr, w_nr_r, Vd, activity) of the last substep's governor and
+        guidance (no copies: valid until the next substep; do not write). Raises
+        ``RuntimeError`` when there is none (see :attr:`guidance_out`)."""
+        if not self._has_out:
+            raise RuntimeError("no guidance output (before a substep, or bypassed)")
+        return self._ref.q_nr, self._ref.w_nr_r, self._gout.Vd, self._gout.activity
 
     @property
     def reference(self) -> Reference | None:
@@ -1215,7 +1258,7 @@ class Simulator:
         K = int(steps)
         if K < 1:
             raise ValueError(f"steps must be >= 1, got {steps!r}")
-        cfg, n, z = self.config, self.n, self._zeros
+        n, z = self.n, self._zeros
         Vd_arr = None if Vd is None else self._as_n(Vd, "Vd")
         res, qc, wc, wdc, surf = z["res"], z["n4"], z["n3"], z["n3"], z["n4"]
         if surfaces is not None:
@@ -1239,15 +1282,9 @@ class Simulator:
             if residuals is not None:
                 res = self._residuals(residuals)
         if Vd_arr is None:
-            Vd_arr = np.full(n, cfg.guidance.Vd)
+            Vd_arr = z["Vd"]
         shadow = bool(shadow) and mode != _MODE_GUIDANCE
-        marg = (
-            _NO_MARGINS
-            if margins is None
-            else np.asarray([float(v) for v in margins], np.float64)
-        )
-        if marg.shape != (3,) or (margins is not None and not np.all(marg > 0)):
-            raise ValueError(f"margins must be 3 numbers > 0, got {margins!r}")
+        marg = self._margins_array(margins)
         w = self.wind
         g, gv, ap = self.guidance, self.governor, self.autopilot
         hook = self.substep_hook
@@ -1257,9 +1294,9 @@ class Simulator:
             args = (
                 k_n, k0, k0 == 0, mode, shadow, bool(propagate), marg, self._cp,
                 self._af, ap.params, ap.state, g.params, g.codes, g.slots, g.kstate,
-                self._gout, gv.params, gv.kstate, self._ref, w.kernel_params, w.state,
-                w.noise, w.noise_pos, self.world.arrays, self._box.params, self._st,
-                self._sens, res, Vd_arr, qc, wc, wdc, surf,
+                g.user, self._gout, gv.params, gv.kstate, self._ref, w.kernel_params,
+                w.state, w.noise, w.noise_pos, self.world.arrays, self._box.params,
+                self._st, self._sens, res, Vd_arr, qc, wc, wdc, surf,
             )  # fmt: skip
             _over_envs(self._driver(args), self.n_envs, *args)
             if hook is not None:
@@ -1273,6 +1310,19 @@ class Simulator:
             st.acc_crashed.copy(), st.acc_arrived.copy(), st.acc_margin.copy()
         )
 
+    @staticmethod
+    def _margins_array(margins: Any) -> FloatArray:
+        """(3,) float64 margins for the driver (zeros: none), checked."""
+        if margins is None:
+            return _NO_MARGINS
+        try:
+            marg = np.asarray([float(v) for v in margins], np.float64)
+        except (TypeError, ValueError):
+            marg = np.zeros(0)
+        if marg.shape != (3,) or not np.all(marg > 0):
+            raise ValueError(f"margins must be 3 numbers > 0, got {margins!r}")
+        return marg
+
     def _driver(self, args: tuple) -> Any:
         """The compiled driver for these argument types.
 
@@ -1283,15 +1333,9 @@ class Simulator:
         call after a reset goes through the dispatcher and later ones call the
         compiled entry point of the same overload directly.
         """
-        if self._entry is not None:
-            return self._entry
-        over = getattr(_run_envs, "overloads", None)
-        if over is None:  # NUMBA_DISABLE_JIT=1: plain Python
-            return _run_envs
-        key = tuple(_run_envs.typeof_pyval(a) for a in (0, 1, *args))
-        _compile_ahead.wait()  # its kernels then load from the cache
-        _run_envs.compile(key)  # or load it from the cache; no-op when compiled
-        self._entry = over[key].entry_point
+        if self._entry is None:
+            _compile_ahead.wait()  # its kernels then load from the cache
+            self._entry = entry_point(_run_envs, (0, 1, *args))
         return self._entry
 
     def _rows(self, a: Any, k: int, name: str) -> FloatArray:

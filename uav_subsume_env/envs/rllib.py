@@ -60,11 +60,21 @@ def _tuples(v: Any) -> Any:
 
 
 def env_config(scenario: str, overrides: Mapping[str, Any] | None = None) -> dict:
-    """The plain ``env_config`` dict for RLlib (scenario name + field overrides).
+    """The plain ``env_config`` dict for RLlib (scenario name + field overrides, and
+    the definitions of the registered guidance layers the scenario flies, for the
+    env runners to register: ``layer_defs``).
 
     Tuples become lists so that the dict is JSON-able (RLlib logs and checkpoints it);
     :func:`make_parallel_env` turns them back into tuples.
     """
+    from uav_subsume_env.guidance import user_layer_names
+    from uav_subsume_env.guidance.layers import layer_definitions
+
+    from .scenario import make_scenario
+
+    ov = {k: _tuples(v) for k, v in dict(overrides or {}).items()}
+    layers = make_scenario(scenario, **ov).resolved_layers
+    defs = layer_definitions(user_layer_names(layers))
 
     def plain(v: Any) -> Any:
         if isinstance(v, list | tuple):
@@ -73,7 +83,10 @@ def env_config(scenario: str, overrides: Mapping[str, Any] | None = None) -> dic
             return {str(k): plain(x) for k, x in v.items()}
         return v
 
-    return {"scenario": str(scenario), "overrides": plain(dict(overrides or {}))}
+    out = {"scenario": str(scenario), "overrides": plain(dict(overrides or {}))}
+    if defs:
+        out["layer_defs"] = plain(list(defs))
+    return out
 
 
 def make_parallel_env(config: Mapping[str, Any]) -> Any:
@@ -82,16 +95,20 @@ def make_parallel_env(config: Mapping[str, Any]) -> Any:
     Raises:
         ValueError: a missing ``scenario`` or unknown keys.
     """
+    from uav_subsume_env.guidance.layers import ensure_registered
+
     from .parallel import parallel_env
 
     cfg = dict(config)
-    bad = sorted(set(cfg) - {"scenario", "overrides"})
+    bad = sorted(set(cfg) - {"scenario", "overrides", "layer_defs"})
     if bad:
         raise ValueError(
-            f"env_config: unknown key(s) {bad}; allowed: ['overrides', 'scenario']"
+            f"env_config: unknown key(s) {bad}; allowed: ['layer_defs', "
+            "'overrides', 'scenario']"
         )
     if "scenario" not in cfg:
         raise ValueError("env_config needs a 'scenario' name")
+    ensure_registered(cfg.get("layer_defs") or ())
     ov = {k: _tuples(v) for k, v in dict(cfg.get("overrides") or {}).items()}
     if "rewards" in ov:
         ov["rewards"] = dict(ov["rewards"])

@@ -33,9 +33,11 @@ GeoJSON file with :func:`geojson_scenario`.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -438,7 +440,12 @@ class Scenario:
                 "Scenario.max_cycles must be None or an integer >= 1, got "
                 f"{self.max_cycles!r}"
             )
-        _ = self.guidance_config  # validates the guidance overrides
+        gc = self.guidance_config  # validates the guidance overrides
+        from uav_subsume_env.guidance import user_layer_names
+        from uav_subsume_env.guidance.layers import check_layers
+
+        # registered layers: their parameters (and at most MAX_USER_LAYERS of them)
+        check_layers(user_layer_names(self.resolved_layers), gc.layer_params_dict)
         _ = self.airframe_config  # validates the airframe
 
     # --------------------------------------------------------------- derived values
@@ -469,9 +476,9 @@ class Scenario:
     @property
     def residual_slots(self) -> tuple[str, ...]:
         """Names of the residual slots, in layer order."""
-        from uav_subsume_env.guidance import TASK_NAMES
+        from uav_subsume_env.guidance.subsumption import _RESIDUAL
 
-        return tuple(x for x in self.resolved_layers if x not in TASK_NAMES)
+        return tuple(x for x in self.resolved_layers if _RESIDUAL.fullmatch(x))
 
     @property
     def agents(self) -> tuple[str, ...]:
@@ -559,6 +566,66 @@ class Scenario:
                 f"unknown scenario option(s) {unknown}; allowed: {allowed}"
             )
         return dataclasses.replace(self, **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every field as JSON-ready data (an ``Airframe`` as its fields); the
+        inverse of :meth:`from_dict`."""
+        from uav_subsume_env.provenance import plain
+
+        return plain(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Scenario:
+        """The scenario of :meth:`to_dict`'s data, checked as any scenario is: a
+        layer list that names an unregistered layer fails with an error naming it.
+
+        Raises:
+            ValueError: an unknown field, or any invalid value.
+        """
+        if not isinstance(data, Mapping):
+            raise ValueError(f"a scenario must be a mapping of fields, got {data!r}")
+        d = dict(data)
+        allowed = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(d) - set(allowed))
+        if unknown:
+            raise ValueError(f"unknown scenario field(s) {unknown}; allowed: {allowed}")
+        if isinstance(d.get("airframe"), Mapping):
+            from uav_subsume_env.dynamics.airframe import Airframe
+
+            try:
+                d["airframe"] = Airframe(**d["airframe"])
+            except TypeError as e:
+                raise ValueError(f"Scenario.airframe: {e}") from None
+        for k in ("starts", "waypoints"):
+            if d.get(k) is not None:
+                d[k] = tuple(tuple(float(x) for x in row) for row in d[k])
+        for k in ("layers", "waypoint_radii", "mean_wind_n", "start_jitter"):
+            if isinstance(d.get(k), list):
+                d[k] = tuple(d[k])
+        if isinstance(d.get("start_heading"), list):
+            d["start_heading"] = tuple(d["start_heading"])
+        return cls(**d)
+
+    def save(self, path: str | Path) -> Path:
+        """Write :meth:`to_dict` as JSON to ``path`` (atomically); returns it."""
+        from uav_subsume_env._atomic import atomic_write_text
+
+        path = Path(path)
+        atomic_write_text(path, json.dumps(self.to_dict(), indent=1) + "\n")
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> Scenario:
+        """The scenario saved at ``path`` (:meth:`save`).
+
+        Raises:
+            ValueError: not a readable JSON scenario, or an invalid one (one line).
+        """
+        try:
+            data = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ValueError(f"cannot read a scenario from {path}: {e}") from None
+        return cls.from_dict(data)
 
     def build_world(self):
         """The :class:`~uav_subsume_env.world.UrbanMap` of this scenario."""
@@ -741,7 +808,8 @@ def make_scenario(scenario: str | Scenario = "paper", **overrides: Any) -> Scena
     """Resolve a name or a :class:`Scenario` and apply ``overrides`` (field values).
 
     For a factory-registered scenario, overrides it accepts as keyword arguments go
-    to the factory (e.g. ``n_uavs`` for ``city``); the rest replace fields.
+    to the factory (e.g. ``n_uavs`` for ``city``); the rest replace fields. A name
+    ending in ``.json`` is a file written by :meth:`Scenario.save`.
     """
     if isinstance(scenario, Scenario):
         return scenario.replace(**overrides) if overrides else scenario
@@ -749,6 +817,9 @@ def make_scenario(scenario: str | Scenario = "paper", **overrides: Any) -> Scena
         raise ValueError(
             f"scenario must be a registered name or a Scenario, got {type(scenario)}"
         )
+    if scenario.endswith(".json") and scenario not in _REGISTRY:
+        sc = Scenario.load(scenario)
+        return sc.replace(**overrides) if overrides else sc
     if scenario not in _REGISTRY:
         get_scenario(scenario)  # raises with the list
     entry = _REGISTRY[scenario]
@@ -875,6 +946,64 @@ def _trap() -> Scenario:
     )
 
 
+def _nofly(**overrides: Any) -> Scenario:
+    """Issue 16: the paper's run with the example ``nofly`` layer (a 200 m cylinder
+    across the leg to the last waypoint) above the collision layers."""
+    from uav_subsume_env.guidance.examples import NOFLY_LAYERS
+
+    layers = NOFLY_LAYERS[:1] + ("residual",) + NOFLY_LAYERS[1:]
+    return _paper().replace(
+        **{"name": "nofly", "layers": layers, "time_limit": 240.0, **overrides}
+    )
+
+
+#: the ``formation`` scenario's waypoints [m] (a dog-leg: two 45 deg turns)
+FORMATION_WAYPOINTS = ((0.0, 2500.0, -100.0), (2000.0, 4500.0, -120.0),
+                       (2000.0, 7000.0, -100.0))  # fmt: skip
+
+
+def _formation(n_uavs: int = 5, **overrides: Any) -> Scenario:
+    """Issue 16: a V of ``n_uavs`` behind UAV 0 over open ground with the example
+    ``formation`` layer below the collision layers; the team starts in its slots
+    (heading east), the leader flies the waypoints."""
+    from uav_subsume_env.guidance.examples import FORMATION_LAYERS
+    from uav_subsume_env.guidance.examples.formation import PARAMS, slot_offset
+
+    if not _is_integer(n_uavs) or not 2 <= n_uavs <= 9:
+        raise ValueError(
+            f"formation: n_uavs must be an integer in [2, 9], got {n_uavs!r}"
+        )
+    layers = FORMATION_LAYERS[:2] + ("residual",) + FORMATION_LAYERS[2:]
+    # beyond the UAV layer's 60 m proximity, and every neighbour beyond the 100 m in
+    # which a closing UAV is a threat (residual_warn_range) that switches the
+    # formation layer off (127 m diagonals; at 70 m the 99 m diagonals switched it off
+    # so often that the across-track error went from 4 m to 42 m, median)
+    back, side = 90.0, 90.0
+    starts = [(0.0, 0.0, -100.0)]
+    for k in range(1, int(n_uavs)):
+        ahead, right = slot_offset(k, 0, back, side)
+        starts.append((-right, ahead, -100.0))  # heading east: right is south
+    sc = Scenario(
+        name="formation",
+        layout="empty",
+        n_uavs=int(n_uavs),
+        starts=tuple(starts),
+        start_heading=math.pi / 2,
+        waypoints=FORMATION_WAYPOINTS,
+        # a follower is up to 200 m off the leader's track and ~100 m along it:
+        # intermediate radii that every slot passes within (a follower that missed
+        # one would fly back for it once the leader has arrived)
+        waypoint_radii=(450.0, 450.0, 250.0),
+        time_limit=240.0,
+        start_jitter=(5.0, 3.0, math.radians(2.0)),
+        layers=layers,
+        guidance_overrides={
+            "layer_params": {"formation": {**PARAMS, "back": back, "side": side}}
+        },
+    )
+    return sc.replace(**overrides) if overrides else sc
+
+
 def geojson_scenario(
     source: Any = None,
     *,
@@ -914,3 +1043,5 @@ register_scenario("city_single", _city_single)
 register_scenario("trap", _factory(_trap))
 register_scenario("geojson", geojson_scenario)
 register_scenario("manhattan", _manhattan_scenario)
+register_scenario("nofly", _nofly)
+register_scenario("formation", _formation)

@@ -1,7 +1,8 @@
 """Subsumption guidance: the paper's tasks as rotation layers, their composition (eqs.
 18-19) with residual slots, and the reference governor (PHYSICS.md §5.6, §6).
 
-Imports only :mod:`uav_subsume_env.rotations`; inputs are sensor arrays
+Imports only :mod:`uav_subsume_env.rotations`; researchers add their own layers with
+:func:`register_layer` (:mod:`.layers`); inputs are sensor arrays
 (:class:`GuidanceInput`, :class:`Sensors`), never the env or world objects. Every
 equation is a compiled per-aircraft kernel (``*_k``) that the compiled driver calls
 directly; the batched API (``SubsumptionGuidance``, ``ReferenceGovernor``, ``compose``,
@@ -19,12 +20,22 @@ from .filters import (
     filter_update,
 )
 from .governor import GovernorKernelState, Reference, ReferenceGovernor, governor_step_k
+from .layers import (
+    LayerView,
+    RegisteredLayer,
+    get_layer,
+    register_layer,
+    registered_layers,
+    turn_to_k,
+    unregister_layer,
+)
 from .subsumption import (
     DEFAULT_LAYERS,
     LAYER_COLLISION,
     LAYER_GROUND,
     LAYER_RESIDUAL,
     LAYER_UAV,
+    LAYER_USER,
     LAYER_USER0,
     LAYER_WAYPOINT,
     LAYER_WIND,
@@ -46,6 +57,7 @@ from .subsumption import (
     layer_codes,
     layer_params,
     make_waypoints,
+    user_layer_names,
     validate_layers,
 )
 from .tasks import (
@@ -89,7 +101,10 @@ __all__ = [
     "LAYER_GROUND",
     "LAYER_RESIDUAL",
     "LAYER_UAV",
+    "LAYER_USER",
     "LAYER_USER0",
+    "LayerView",
+    "RegisteredLayer",
     "LAYER_WAYPOINT",
     "LAYER_WIND",
     "PAPER_LAYERS",
@@ -146,6 +161,12 @@ __all__ = [
     "residual_task",
     "residual_task_k",
     "uav_task_k",
+    "get_layer",
+    "register_layer",
+    "registered_layers",
+    "turn_to_k",
+    "unregister_layer",
+    "user_layer_names",
     "validate_layers",
     "waypoint_switch",
     "waypoint_switch_k",

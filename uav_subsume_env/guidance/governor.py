@@ -43,7 +43,7 @@ from uav_subsume_env.rotations import (
 
 from .filters import FilterState, filter_coefficients_k, filter_step_k, filter_update
 from .subsumption import GuidanceOutput
-from .tasks import GuidanceConfig, GuidanceInput
+from .tasks import GuidanceConfig, GuidanceInput, _arr
 
 __all__ = ["Reference", "ReferenceGovernor", "GovernorKernelState", "governor_step_k"]
 
@@ -174,9 +174,9 @@ def governor_step_k(
             (n, 3) its rate and derivative (``w_nd_d``, ``w_nd_d_dot``).
         ref: :class:`Reference` of n-first arrays, written at rows i.
 
-    The loop is inside the kernel so that the driver makes one call per env and
-    substep: an out-of-line call copies every array of its NamedTuple arguments (~9
-    machine words each), which per aircraft cost more than the work.
+    The loop is inside the kernel so that the driver makes one call per chunk of
+    envs and substep: an out-of-line call copies every array of its NamedTuple
+    arguments (~9 machine words each), which per aircraft cost more than the work.
     """
     for i in range(i0, i1):
         Va, x_w_n, q_nd = Va_rows[i], x_w_n_rows[i], q_nd_rows[i]
@@ -312,10 +312,6 @@ def _governor_loop(gvp, gs, dt, Va, x_w_n, q_nd, w_nd_d, w_nd_d_dot, ref):
     )
 
 
-def _copy(a: ArrayLike, shape: tuple[int, ...], dtype: type = np.float64) -> NDArray:
-    return np.array(np.broadcast_to(np.asarray(a, dtype), shape), dtype)
-
-
 def _state_array(name: str, doc: str) -> property:
     """A :class:`ReferenceGovernor` attribute reading / writing ``kstate.<name>``."""
 
@@ -324,7 +320,7 @@ def _state_array(name: str, doc: str) -> property:
 
     def put(self: ReferenceGovernor, value: ArrayLike) -> None:
         cur = getattr(self.kstate, name)
-        self.kstate = self.kstate._replace(**{name: _copy(value, cur.shape, cur.dtype)})
+        self.kstate = self.kstate._replace(**{name: _arr(value, cur.shape, cur.dtype)})
 
     return property(get, put, doc=doc)
 
@@ -342,9 +338,9 @@ def _state_filter(prefix: str, doc: str) -> property:
         x = getattr(self.kstate, f"{prefix}_x")
         self.kstate = self.kstate._replace(
             **{
-                f"{prefix}_x": _copy(value.x, x.shape),
-                f"{prefix}_x_dot": _copy(value.x_dot, x.shape),
-                f"{prefix}_init": _copy(value.init, x.shape[:1], np.bool_),
+                f"{prefix}_x": _arr(value.x, x.shape),
+                f"{prefix}_x_dot": _arr(value.x_dot, x.shape),
+                f"{prefix}_init": _arr(value.init, x.shape[:1], np.bool_),
             }
         )
 
@@ -408,11 +404,11 @@ class ReferenceGovernor:
             self.params,
             self.kstate,
             float(inp.dt),
-            _copy(inp.Va, (n,)),
-            _copy(inp.x_w_n, (n, 3)),
-            _copy(out.q_nd, (n, 4)),
-            _copy(out.w_nd_d, (n, 3)),
-            _copy(out.w_nd_d_dot, (n, 3)),
+            _arr(inp.Va, (n,)),
+            _arr(inp.x_w_n, (n, 3)),
+            _arr(out.q_nd, (n, 4)),
+            _arr(out.w_nd_d, (n, 3)),
+            _arr(out.w_nd_d_dot, (n, 3)),
             ref,
         )
         return ref

@@ -30,8 +30,8 @@ unknown code is an inactive layer.
 
 Compiled kernels, per aircraft ``i`` for the rows ``i0 <= i < i1`` (the compiled driver
 calls them directly on ``SubsumptionGuidance.params``, ``.codes``, ``.slots``,
-``.kstate``, once per env and substep: an out-of-line call per aircraft copied ~530
-machine words of arguments, more than the work it did):
+``.kstate``, once per chunk of envs and substep: an out-of-line call per aircraft
+copied ~530 machine words of arguments, more than the work it did):
 ``compose_k`` (eqs. 18-19), ``guidance_step_k`` (compose, sign continuity, the §6.8 rate
 filter and clip, the speed subsumption, the outputs) and ``guidance_waypoint_k``
 (waypoint switching only, for the action modes that bypass the guidance).
@@ -57,6 +57,7 @@ w_nd_d_dot straight through.
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Mapping, Sequence
 from typing import NamedTuple
@@ -69,14 +70,17 @@ from uav_subsume_env.rotations import (
     IDENTITY,
     mat_t_vec_k,
     mat_vec,
+    quat_from_rotvec_k,
     quat_make_continuous_k,
     quat_multiply,
     quat_multiply_k,
     quat_to_matrix,
     quat_to_matrix_k,
+    quat_to_rotvec_k,
 )
 
 from .filters import FilterState, filter_coefficients_k, filter_step_k
+from .layers import LayerView, call_layer_k, is_registered, user_layers
 from .tasks import (
     CollisionLatch,
     GuidanceConfig,
@@ -86,6 +90,7 @@ from .tasks import (
     ResidualState,
     UavLatch,
     WaypointState,
+    _arr,
     _set_identity,
     collision_task_k,
     ground_task_k,
@@ -109,6 +114,7 @@ __all__ = [
     "LAYER_WIND",
     "LAYER_RESIDUAL",
     "LAYER_UAV",
+    "LAYER_USER",
     "LAYER_USER0",
     "layer_codes",
     "layer_params",
@@ -149,6 +155,8 @@ LAYER_RESIDUAL = 4
 LAYER_UAV = 5
 #: First code reserved for registered (user) layers.
 LAYER_USER0 = 16
+#: The code of a registered layer (its slot: which one, in layer order).
+LAYER_USER = LAYER_USER0
 _TASK_CODES = {
     "waypoint": LAYER_WAYPOINT,
     "collision": LAYER_COLLISION,
@@ -161,12 +169,12 @@ _TASK_CODES = {
 def validate_layers(layers: Sequence[str]) -> tuple[str, ...]:
     """Check a layer list (lowest priority first) and return it as a tuple.
 
-    Allowed names: ``waypoint``, ``collision``, ``uav``, ``ground``, ``wind`` (each at
-    most once)
-    and residual slots ``residual`` or ``residual_<tag>`` (unique).
+    Allowed names: ``waypoint``, ``collision``, ``uav``, ``ground``, ``wind``,
+    residual slots ``residual`` or ``residual_<tag>``, and layers registered with
+    :func:`~uav_subsume_env.guidance.register_layer`; each at most once.
 
     Raises:
-        ValueError: unknown or repeated name, or an empty list.
+        ValueError: unknown (or unregistered) or repeated name, or an empty list.
     """
     if isinstance(layers, str):
         raise ValueError(
@@ -176,12 +184,16 @@ def validate_layers(layers: Sequence[str]) -> tuple[str, ...]:
     if not layers:
         raise ValueError("layers must not be empty")
     for name in layers:
+        if not isinstance(name, str):
+            raise ValueError(f"guidance layer names must be strings, got {name!r}")
         if name not in TASK_NAMES and not (
-            isinstance(name, str) and _RESIDUAL.fullmatch(name)
+            _RESIDUAL.fullmatch(name) or is_registered(name)
         ):
             raise ValueError(
-                f"unknown guidance layer {name!r}; allowed: {', '.join(TASK_NAMES)}, "
-                "'residual' or 'residual_<tag>'"
+                f"unknown guidance layer {name!r} (not built in, not a residual slot "
+                f"and not registered); allowed: {', '.join(TASK_NAMES)}, 'residual' or "
+                "'residual_<tag>', or a layer registered with "
+                "uav_subsume_env.guidance.register_layer"
             )
     dup = sorted({x for x in layers if layers.count(x) > 1})
     if dup:
@@ -190,7 +202,21 @@ def validate_layers(layers: Sequence[str]) -> tuple[str, ...]:
 
 
 def _residual_names(layers: tuple[str, ...]) -> tuple[str, ...]:
-    return tuple(x for x in layers if x not in TASK_NAMES)
+    return tuple(x for x in layers if _RESIDUAL.fullmatch(x))
+
+
+def user_layer_names(layers: Sequence[str]) -> tuple[str, ...]:
+    """The registered layers of a layer list, in order (their slots)."""
+    return tuple(
+        x for x in layers if x not in TASK_NAMES and not _RESIDUAL.fullmatch(x)
+    )
+
+
+def _user_state_size(layers: tuple[str, ...]) -> tuple[int, int]:
+    from .layers import get_layer
+
+    names = user_layer_names(layers)
+    return len(names), max([get_layer(x).state_size for x in names] + [0])
 
 
 def layer_params(config: GuidanceConfig, layers: Sequence[str]) -> GuidanceParams:
@@ -204,18 +230,22 @@ def layer_codes(layers: Sequence[str]) -> tuple[NDArray[np.int64], NDArray[np.in
 
     Returns:
         ``(codes, slots)``, each (L,) int64: the layer code of each layer and its slot
-        (the residual slot index, in layer order, for ``LAYER_RESIDUAL``; -1 else).
+        (the residual slot index, in layer order, for ``LAYER_RESIDUAL``; the
+        registered layer's slot, in layer order, for ``LAYER_USER``; -1 else).
     """
     layers = validate_layers(layers)
     codes = np.empty(len(layers), np.int64)
     slots = np.full(len(layers), -1, np.int64)
-    r = 0
+    r = u = 0
     for k, name in enumerate(layers):
         if name in _TASK_CODES:
             codes[k] = _TASK_CODES[name]
-        else:
+        elif _RESIDUAL.fullmatch(name):
             codes[k], slots[k] = LAYER_RESIDUAL, r
             r += 1
+        else:
+            codes[k], slots[k] = LAYER_USER, u
+            u += 1
     return codes, slots
 
 
@@ -231,6 +261,10 @@ class GuidanceState(NamedTuple):
         q_prev: (n, 4) previous q_nd (sign continuity).
         w_filter: filter on w_nd_d, x (n, 3); its derivative is w_nd_d_dot.
         uav: the ``"uav"`` layer's agreed manoeuvre (None: off).
+        user_state: (n, NU, S) the registered layers' memory (None: zeros).
+        user_t: (n,) time since the (re)start [s] (None: zeros).
+        user_hold: (n, NU) seconds each registered layer stays off after a threat
+            detected above it (None: zeros).
     """
 
     waypoint: WaypointState
@@ -241,6 +275,9 @@ class GuidanceState(NamedTuple):
     q_prev: FloatArray
     w_filter: FilterState
     uav: UavLatch | None = None
+    user_state: FloatArray | None = None
+    user_t: FloatArray | None = None
+    user_hold: FloatArray | None = None
 
 
 class GuidanceKernelState(NamedTuple):
@@ -252,8 +289,10 @@ class GuidanceKernelState(NamedTuple):
     (n,) bool; wind_x, wind_x_dot (n, 4), wind_init (n,) bool; res_q_prev (n, R, 4),
     res_x, res_x_dot (n, R, 3), res_init (n, R) bool; q_prev (n, 4); w_x, w_x_dot
     (n, 3), w_init (n,) bool; uav_partner (n,) int64, uav_direction, uav_clear (n,)
-    (the ``"uav"`` layer, :class:`~uav_subsume_env.guidance.tasks.UavLatch`); work,
-    the scratch (:class:`GuidanceWork`).
+    (the ``"uav"`` layer, :class:`~uav_subsume_env.guidance.tasks.UavLatch`);
+    user_state (n, NU, S) the registered layers' memory, user_t (n,) time since the
+    (re)start [s], user_hold (n, NU) their hold after a threat [s]; work, the
+    scratch (:class:`GuidanceWork`).
     """
 
     waypoints_n: FloatArray
@@ -280,6 +319,9 @@ class GuidanceKernelState(NamedTuple):
     uav_partner: NDArray[np.int64]
     uav_direction: FloatArray
     uav_clear: FloatArray
+    user_state: FloatArray
+    user_t: FloatArray
+    user_hold: FloatArray
     work: GuidanceWork
 
 
@@ -456,6 +498,7 @@ def initial_state(
     """A fresh :class:`GuidanceState` for n aircraft (filters start on first use)."""
     config = GuidanceConfig() if config is None else config
     layers = validate_layers(layers)
+    NU, S = _user_state_size(layers)
     wps = make_waypoints(n, None, config) if waypoints is None else waypoints
     return GuidanceState(
         waypoint=wps,
@@ -466,6 +509,9 @@ def initial_state(
         q_prev=np.tile(IDENTITY, (n, 1)),
         w_filter=FilterState.zeros((n,), 3),
         uav=UavLatch.empty(n),
+        user_state=np.zeros((n, NU, S)),
+        user_t=np.zeros(n),
+        user_hold=np.zeros((n, NU)),
     )
 
 
@@ -528,8 +574,77 @@ def _append_k(q_na, w_na_a, active, q_l, w_l, R_l, q_new, w_new):
         w_new[k] = w_new[k] + w_l[k]  # eq. 19
 
 
+@kernel_inline
+def _warned_above_k(gp, codes, l, sens, i):
+    """``residual_detect_limit`` and a safety layer ranked above layer l detects a
+    threat (:func:`threat_detected_k`; the collision layer's UAVs count when there
+    is no ``"uav"`` layer)."""
+    if not gp.residual_detect_limit:
+        return False
+    col, uav, gnd = False, False, False
+    for k in range(l + 1, codes.shape[0]):
+        code = codes[k]
+        col = col or code == LAYER_COLLISION
+        uav = uav or code == LAYER_UAV
+        gnd = gnd or code == LAYER_GROUND
+    if not (col or uav or gnd):
+        return False
+    return threat_detected_k(gp, sens, i, col, uav or (col and not gp.uav_layer), gnd)
+
+
+@kernel_inline
+def _user_layer_k(gp, codes, l, ul, j, sens, i, i0, i1, dt, gs, q_na, w_na, q_l, w_l):
+    """Registered layer slot j (layer l) of aircraft i (rows i0..i1 are its env):
+    its :class:`~uav_subsume_env.guidance.layers.LayerView`, its function through the
+    slot's function pointer, then the activity a clipped to [0, 1] (non-finite: 0)
+    and the rotation and rate scaled to the fraction a (``exp(a log q)``, a w); a
+    non-finite rotation or rate is inactive. A slot with ``ul.limited[j]`` is
+    inactive from the moment a safety layer above it detects a threat until
+    ``registered_hold`` seconds after the last detection (``gs.user_hold``).
+    Returns the activity > 0."""
+    work = gs.work
+    nq = 0.0
+    view = LayerView(
+        gs.user_t[i], dt, i - i0, sens.p_n[i], sens.v_n[i], sens.Va[i],
+        sens.wind_n[i], q_na, w_na, gs.waypoints_n[i, gs.wp_index[i]], gs.wp_index[i],
+        sens.p_g_n[i], sens.p_o_n[i], sens.p_o_dot_n[i], sens.valid[i],
+        sens.is_uav[i], sens.p_n[i0:i1], sens.v_n[i0:i1], gs.arrived[i0:i1],
+    )  # fmt: skip
+    a = call_layer_k(ul, j, view, ul.params[j], gs.user_state[i, j], q_l, w_l)
+    ok = math.isfinite(a) and a > 0.0
+    for k in range(4):
+        ok = ok and math.isfinite(q_l[k])
+    for k in range(3):
+        ok = ok and math.isfinite(w_l[k])
+    if ok:
+        nq = math.sqrt(q_l[0] ** 2 + q_l[1] ** 2 + q_l[2] ** 2 + q_l[3] ** 2)
+        ok = nq > 1e-9
+    if not ok:
+        _set_identity(q_l, w_l)
+        return False
+    if ul.limited[j]:  # off from a threat detected above until registered_hold after
+        if _warned_above_k(gp, codes, l, sens, i):
+            gs.user_hold[i, j] = gp.registered_hold
+            _set_identity(q_l, w_l)
+            return False
+        if gs.user_hold[i, j] > 0.0:
+            gs.user_hold[i, j] = gs.user_hold[i, j] - dt
+            _set_identity(q_l, w_l)
+            return False
+    for k in range(4):
+        q_l[k] = q_l[k] / nq
+    if a < 1.0:  # the fraction a of the rotation and of the rate
+        rv = work.v[i, 0]
+        quat_to_rotvec_k(q_l, rv)
+        for k in range(3):
+            rv[k] = a * rv[k]
+            w_l[k] = a * w_l[k]
+        quat_from_rotvec_k(rv, q_l)
+    return True
+
+
 @kernel
-def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out):
+def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, ul, out):
     """Evaluate the layers of each aircraft i0 <= i < i1 in order and compose them
     (eqs. 18-19), one aircraft at a time.
 
@@ -542,6 +657,8 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out):
         gs: :class:`GuidanceKernelState` (waypoint index, latches, layer filters
             updated; q_prev and the rate filter untouched).
         residuals: (n, R, 3) the residual slots' rotation vectors [rad].
+        ul: :class:`~uav_subsume_env.guidance.layers.UserLayers`, the registered
+            layers (slot ``slots[l]`` for ``LAYER_USER``).
         out: :class:`GuidanceKernelOut`; writes q_nd, w_nd_d, activity,
             residual_limited, q_layers,
             w_layers, q_frames, w_frames at rows i.
@@ -637,7 +754,12 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out):
                     q_l,
                     w_l,
                 )
-            else:  # a code without a layer (registered layers come later): inactive
+            elif code == LAYER_USER:
+                active = _user_layer_k(
+                    gp, codes, l, ul, slots[l], sens, i, i0, i1, dt, gs, q_na, w_na,
+                    q_l, w_l,
+                )  # fmt: skip
+            else:  # a code without a layer: inactive
                 active = False
                 _set_identity(q_l, w_l)
             out.activity[i, l] = active
@@ -655,6 +777,7 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out):
             out.q_nd[i, k] = out.q_frames[i, L - 1, k]
         for k in range(3):
             out.w_nd_d[i, k] = out.w_frames[i, L - 1, k]
+        gs.user_t[i] += dt
 
 
 @kernel_inline
@@ -678,22 +801,11 @@ def _speed_gated(codes, activity_i):
 @kernel_inline
 def _residual_warned_k(gp, codes, sens, i):
     """``residual_detect_limit`` and a safety layer ranked above the lowest residual
-    slot detects a threat (:func:`threat_detected_k`; the collision layer's UAVs
-    count when there is no ``"uav"`` layer)."""
-    if not gp.residual_detect_limit:
-        return False
-    below, col, uav, gnd = False, False, False, False
+    slot detects a threat (:func:`_warned_above_k` of that slot)."""
     for l in range(codes.shape[0]):
-        code = codes[l]
-        if code == LAYER_RESIDUAL:
-            below = True
-        elif below:
-            col = col or code == LAYER_COLLISION
-            uav = uav or code == LAYER_UAV
-            gnd = gnd or code == LAYER_GROUND
-    if not (col or uav or gnd):
-        return False
-    return threat_detected_k(gp, sens, i, col, uav or (col and not gp.uav_layer), gnd)
+        if codes[l] == LAYER_RESIDUAL:
+            return _warned_above_k(gp, codes, l, sens, i)
+    return False
 
 
 @kernel_inline
@@ -706,7 +818,9 @@ def _waypoint_out(gs, i, out):
 
 
 @kernel
-def guidance_step_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, Vd_rows, out):
+def guidance_step_k(
+    gp, codes, slots, sens, i0, i1, dt, gs, residuals, ul, Vd_rows, out
+):
     """One guidance step of each aircraft i0 <= i < i1: everything
     :class:`SubsumptionGuidance` does.
 
@@ -721,7 +835,7 @@ def guidance_step_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, Vd_rows, 
     Args: as :func:`compose_k`, plus ``Vd_rows`` (n,) the desired airspeeds [m/s].
     Writes every field of ``out`` at rows i.
     """
-    compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, out)
+    compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, ul, out)
     for i in range(i0, i1):
         Vd_i = Vd_rows[i]
         q_nd = out.q_nd[i]
@@ -763,26 +877,37 @@ def guidance_waypoint_k(gs, i0, i1, p_n_rows, out):
 
 
 @kernel
-def _compose_loop(gp, codes, slots, sens, dt, gs, residuals, out):
-    compose_k(gp, codes, slots, sens, 0, sens.p_n.shape[0], dt, gs, residuals, out)
+def _compose_loop(gp, codes, slots, sens, dt, gs, residuals, ul, out):
+    compose_k(gp, codes, slots, sens, 0, sens.p_n.shape[0], dt, gs, residuals, ul, out)
 
 
 @kernel
-def _guidance_loop(gp, codes, slots, sens, dt, gs, residuals, Vd, out):
+def _guidance_loop(gp, codes, slots, sens, dt, gs, residuals, ul, Vd, out):
     guidance_step_k(
-        gp, codes, slots, sens, 0, sens.p_n.shape[0], dt, gs, residuals, Vd, out
+        gp, codes, slots, sens, 0, sens.p_n.shape[0], dt, gs, residuals, ul, Vd, out
     )
 
 
 # ------------------------------------------------------------------ batched wrappers
 
 
-def _copy(a: ArrayLike, shape: tuple[int, ...], dtype: type = np.float64) -> NDArray:
-    return np.array(np.broadcast_to(np.asarray(a, dtype), shape), dtype)
+def _kernel_state(
+    state: GuidanceState, n: int, user: tuple[int, int] = (0, 0)
+) -> GuidanceKernelState:
+    """Fresh kernel arrays (copies) of a :class:`GuidanceState`; ``user`` = (NU, S),
+    the registered layers' state shape (zeros where ``state.user_state`` is None).
 
-
-def _kernel_state(state: GuidanceState, n: int) -> GuidanceKernelState:
-    """Fresh kernel arrays (copies) of a :class:`GuidanceState`."""
+    Raises:
+        ValueError: ``state.user_state`` of another shape than (n, NU, S)."""
+    us = np.zeros((n,) + tuple(user))
+    if state.user_state is not None:
+        if np.shape(state.user_state) != us.shape:
+            raise ValueError(
+                f"state.user_state has shape {np.shape(state.user_state)}, the "
+                f"registered layers need {us.shape} (use initial_state with the same "
+                "layers)"
+            )
+        us = np.array(state.user_state, np.float64, order="C")
     wp = state.waypoint
     W = np.shape(wp.waypoints_n)[1]
     R = len(state.residuals)
@@ -792,37 +917,42 @@ def _kernel_state(state: GuidanceState, n: int) -> GuidanceKernelState:
     def stack(get, shape, dtype=np.float64):
         if R == 0:
             return np.zeros((n, 0) + shape, dtype)
-        return np.stack([_copy(get(r), (n,) + shape, dtype) for r in res], axis=1)
+        return np.stack([_arr(get(r), (n,) + shape, dtype) for r in res], axis=1)
 
     return GuidanceKernelState(
-        waypoints_n=_copy(wp.waypoints_n, (n, W, 3)),
-        R_sw=_copy(wp.R_sw, (n, W)),
-        wp_count=_copy(wp.count, (n,), np.int64),
-        wp_index=_copy(wp.index, (n,), np.int64),
-        arrived=_copy(wp.arrived, (n,), np.bool_),
-        latch_id=_copy(state.collision.obstacle_id, (n,), np.int64),
-        latch_is_uav=_copy(state.collision.is_uav, (n,), np.bool_),
-        latch_sign=_copy(state.collision.sign, (n,)),
-        latch_climb=_copy(
+        waypoints_n=_arr(wp.waypoints_n, (n, W, 3)),
+        R_sw=_arr(wp.R_sw, (n, W)),
+        wp_count=_arr(wp.count, (n,), np.int64),
+        wp_index=_arr(wp.index, (n,), np.int64),
+        arrived=_arr(wp.arrived, (n,), np.bool_),
+        latch_id=_arr(state.collision.obstacle_id, (n,), np.int64),
+        latch_is_uav=_arr(state.collision.is_uav, (n,), np.bool_),
+        latch_sign=_arr(state.collision.sign, (n,)),
+        latch_climb=_arr(
             False if state.collision.climb is None else state.collision.climb,
             (n,),
             np.bool_,
         ),
-        ground_active=_copy(state.ground_active, (n,), np.bool_),
-        wind_x=_copy(state.wind_filter.x, (n, 4)),
-        wind_x_dot=_copy(state.wind_filter.x_dot, (n, 4)),
-        wind_init=_copy(state.wind_filter.init, (n,), np.bool_),
+        ground_active=_arr(state.ground_active, (n,), np.bool_),
+        wind_x=_arr(state.wind_filter.x, (n, 4)),
+        wind_x_dot=_arr(state.wind_filter.x_dot, (n, 4)),
+        wind_init=_arr(state.wind_filter.init, (n,), np.bool_),
         res_q_prev=stack(lambda s: s.q_prev, (4,)),
         res_x=stack(lambda s: s.filt.x, (3,)),
         res_x_dot=stack(lambda s: s.filt.x_dot, (3,)),
         res_init=stack(lambda s: s.filt.init, (), np.bool_),
-        q_prev=_copy(state.q_prev, (n, 4)),
-        w_x=_copy(state.w_filter.x, (n, 3)),
-        w_x_dot=_copy(state.w_filter.x_dot, (n, 3)),
-        w_init=_copy(state.w_filter.init, (n,), np.bool_),
-        uav_partner=_copy(uav.partner, (n,), np.int64),
-        uav_direction=_copy(uav.direction, (n,)),
-        uav_clear=_copy(uav.clear_time, (n,)),
+        q_prev=_arr(state.q_prev, (n, 4)),
+        w_x=_arr(state.w_filter.x, (n, 3)),
+        w_x_dot=_arr(state.w_filter.x_dot, (n, 3)),
+        w_init=_arr(state.w_filter.init, (n,), np.bool_),
+        uav_partner=_arr(uav.partner, (n,), np.int64),
+        uav_direction=_arr(uav.direction, (n,)),
+        uav_clear=_arr(uav.clear_time, (n,)),
+        user_state=us,
+        user_t=_arr(0.0 if state.user_t is None else state.user_t, (n,)),
+        user_hold=_arr(
+            0.0 if state.user_hold is None else state.user_hold, (n, us.shape[1])
+        ),
         work=GuidanceWork.empty(n),
     )
 
@@ -855,6 +985,9 @@ def _public_state(ks: GuidanceKernelState) -> GuidanceState:
         q_prev=c(ks.q_prev),
         w_filter=FilterState(c(ks.w_x), c(ks.w_x_dot), c(ks.w_init)),
         uav=UavLatch(c(ks.uav_partner), c(ks.uav_direction), c(ks.uav_clear)),
+        user_state=c(ks.user_state),
+        user_t=c(ks.user_t),
+        user_hold=c(ks.user_hold),
     )
 
 
@@ -901,10 +1034,11 @@ def compose(
     sens = make_sensors(inp, config)
     n = sens.p_n.shape[0]
     res = _residual_stack(residuals, _residual_names(layers), n)
-    ks = _kernel_state(state, n)
+    ks = _kernel_state(state, n, _user_state_size(layers))
     out = GuidanceKernelOut.empty(n, len(layers))
     gp = layer_params(config, layers)
-    _compose_loop(gp, codes, slots, sens, float(inp.dt), ks, res, out)
+    ul, _ = user_layers(user_layer_names(layers), config.layer_params_dict)
+    _compose_loop(gp, codes, slots, sens, float(inp.dt), ks, res, ul, out)
     result = ComposeResult(
         q_nd=out.q_nd,
         w_nd_d=out.w_nd_d,
@@ -958,8 +1092,9 @@ class SubsumptionGuidance:
     n-first arrays of :attr:`kstate` (:class:`GuidanceKernelState`) that the compiled
     kernels update in place; :attr:`state` is a :class:`GuidanceState` copy of them
     (assigning one copies it in). For the compiled driver: :attr:`params`,
-    :attr:`codes`, :attr:`slots`, :attr:`kstate` are what :func:`guidance_step_k`
-    takes.
+    :attr:`codes`, :attr:`slots`, :attr:`kstate` and :attr:`user` (the registered
+    layers' :class:`~uav_subsume_env.guidance.layers.UserLayers`) are what
+    :func:`guidance_step_k` takes.
 
     Args:
         config: guidance config.
@@ -983,7 +1118,12 @@ class SubsumptionGuidance:
         self.residual_layers = _residual_names(self.layers)
         self.params = layer_params(config, self.layers)
         self.codes, self.slots = layer_codes(self.layers)
-        self.kstate = _kernel_state(initial_state(self.n, self.layers, config), self.n)
+        self.user_layers = user_layer_names(self.layers)
+        self.user, _ = user_layers(self.user_layers, config.layer_params_dict)
+        self._user_shape = _user_state_size(self.layers)
+        self.kstate = _kernel_state(
+            initial_state(self.n, self.layers, config), self.n, self._user_shape
+        )
         if waypoints_n is not None:
             self.set_waypoints(waypoints_n)
 
@@ -999,7 +1139,7 @@ class SubsumptionGuidance:
                 f"state has {len(value.residuals)} residual slots, the layers "
                 f"{len(self.residual_layers)}"
             )
-        self.kstate = _kernel_state(value, self.n)
+        self.kstate = _kernel_state(value, self.n, self._user_shape)
 
     def set_waypoints(
         self,
@@ -1057,6 +1197,9 @@ class SubsumptionGuidance:
         ks.uav_partner[m] = -1
         ks.uav_direction[m] = 0.0
         ks.uav_clear[m] = 0.0
+        ks.user_state[m] = 0.0
+        ks.user_t[m] = 0.0
+        ks.user_hold[m] = 0.0
         for k in ("wind_x", "wind_x_dot", "res_x", "res_x_dot", "w_x", "w_x_dot"):
             getattr(ks, k)[m] = 0.0
         for k in ("wind_init", "res_init", "w_init"):
@@ -1087,7 +1230,7 @@ class SubsumptionGuidance:
         cfg = self.config
         sens = make_sensors(inp, cfg)
         res = _residual_stack(residuals, self.residual_layers, self.n)
-        Vd_arr = _copy(cfg.Vd if Vd is None else Vd, (self.n,))
+        Vd_arr = _arr(cfg.Vd if Vd is None else Vd, (self.n,))
         out = GuidanceKernelOut.empty(self.n, len(self.layers))
         _guidance_loop(
             self.params,
@@ -1097,6 +1240,7 @@ class SubsumptionGuidance:
             float(inp.dt),
             self.kstate,
             res,
+            self.user,
             Vd_arr,
             out,
         )

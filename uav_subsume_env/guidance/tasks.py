@@ -171,6 +171,35 @@ _UAV_ACTIVATIONS = ("desired", "cpa")
 _UAV_SIDES = ("sector", "right")
 
 
+def _layer_params_pairs(lp: object) -> tuple:
+    """``{layer: {parameter: value}}`` (or its pairs) as sorted, hashable pairs.
+
+    Raises:
+        ValueError: not such a mapping, or a value that is not a finite number."""
+
+    def pairs(m: object) -> tuple:
+        return tuple(m.items()) if isinstance(m, Mapping) else tuple(m)
+
+    try:
+        out = []
+        for layer, values in pairs(lp):
+            vals = tuple(sorted((str(a), float(b)) for a, b in pairs(values)))
+            out.append((str(layer), vals))
+    except (TypeError, ValueError):
+        raise ValueError(
+            "GuidanceConfig.layer_params must map layer names to "
+            f"{{parameter: number}}, got {lp!r}"
+        ) from None
+    for layer, vals in out:
+        for a, b in vals:
+            if not math.isfinite(b):
+                raise ValueError(
+                    f"GuidanceConfig.layer_params[{layer!r}][{a!r}] must be finite, "
+                    f"got {b}"
+                )
+    return tuple(sorted(out))
+
+
 @dataclass(frozen=True, slots=True)
 class GuidanceConfig:
     """Every threshold of the subsumption guidance (PHYSICS §6), SI units.
@@ -305,6 +334,13 @@ class GuidanceConfig:
     # too, whatever its straight-line prediction (a pursuit curves around it) [m];
     # 0: the prediction only
     residual_warn_range: float = 100.0
+    # a registered layer (issue 16) below a safety layer, unless registered with
+    # limited=False, is off (the identity) from the moment that layer detects a
+    # threat (residual_detect_limit's test) until this long after the last
+    # detection [s] (clipping it to residual_detect_angle, as a residual, was
+    # measured worse for a layer that asks for any angle: 17 collisions in 350
+    # paper flights against 4 unlimited, for an adversary turning at the nearest UAV)
+    registered_hold: float = 2.0
     # the detection box grows with the actual airspeed, box_length x max(1, Va / Vd),
     # so that its warning time is that of the design speed Vd for a faster aircraft
     # (a residual's speed command, a tailwind); off with paper_literal
@@ -318,8 +354,13 @@ class GuidanceConfig:
     weigh_obstacles: bool = True
     paper_literal: bool = False
     governor: GovernorConfig = field(default_factory=GovernorConfig)
+    # parameter values of registered layers, {layer: {parameter: value}} (kept as
+    # sorted (layer, ((parameter, value), ...)) pairs; checked against the layer's
+    # registration when a guidance is built with it)
+    layer_params: Mapping[str, Mapping[str, float]] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "layer_params", _layer_params_pairs(self.layer_params))
         positive = (
             "Vd",
             "R_sw",
@@ -357,6 +398,11 @@ class GuidanceConfig:
                 raise ValueError(
                     f"GuidanceConfig.{name} must be > 0, got {getattr(self, name)!r}"
                 )
+        if not (math.isfinite(self.registered_hold) and self.registered_hold >= 0):
+            raise ValueError(
+                "GuidanceConfig.registered_hold must be >= 0 (s), got "
+                f"{self.registered_hold!r}"
+            )
         if not (
             math.isfinite(self.residual_warn_range) and self.residual_warn_range >= 0
         ):
@@ -449,6 +495,11 @@ class GuidanceConfig:
             )
 
     @property
+    def layer_params_dict(self) -> dict[str, dict[str, float]]:
+        """``layer_params`` as ``{layer: {parameter: value}}``."""
+        return {k: dict(v) for k, v in self.layer_params}
+
+    @property
     def params(self) -> GuidanceParams:
         """The thresholds as a :class:`GuidanceParams` for the compiled kernels."""
         return _guidance_params(self)
@@ -533,6 +584,7 @@ class GuidanceParams(NamedTuple):
     residual_detect_angle: float
     residual_warn_time: float
     residual_warn_range: float
+    registered_hold: float
     detect_speed_scaled: bool
     weigh_obstacles: bool
     paper_literal: bool
@@ -818,7 +870,7 @@ class GuidanceWork(NamedTuple):
 
 def _arr(a: ArrayLike, shape: tuple[int, ...], dtype: type = np.float64) -> NDArray:
     """A fresh writable C-contiguous copy (one compiled type per field)."""
-    return np.array(np.broadcast_to(np.asarray(a, dtype), shape), dtype)
+    return np.array(np.broadcast_to(np.asarray(a, dtype), shape), dtype, order="C")
 
 
 def make_sensors(inp: GuidanceInput, config: GuidanceConfig) -> Sensors:
@@ -957,6 +1009,22 @@ def waypoint_switch_k(waypoints_n, R_sw, count, index, arrived, i, p_n):
 
 
 @kernel_inline
+def roll_free_k(e_a, q_out):
+    """The roll-free rotation ``q_z(chi) (x) q_y(gamma)`` that turns the x axis onto
+    the direction ``e_a`` (3,) (course chi, flight-path angle gamma; PHYSICS §6.2),
+    into ``q_out`` (4,); ``e_a`` is read before ``q_out`` is written (they may
+    overlap)."""
+    chi = math.atan2(e_a[1], e_a[0])
+    gam = math.atan2(-e_a[2], math.hypot(e_a[0], e_a[1]))
+    cz, sz = math.cos(0.5 * chi), math.sin(0.5 * chi)
+    cy, sy = math.cos(0.5 * gam), math.sin(0.5 * gam)
+    q_out[0] = cz * cy
+    q_out[1] = -(sz * sy)
+    q_out[2] = cz * sy
+    q_out[3] = sz * cy
+
+
+@kernel_inline
 def waypoint_task_k(gp, work, i, q_na, w_na_a, p_n, v_n, p_wp_n, q_out, w_out):
     """Waypoint tracking, eqs. 4-7 (task 3), with the roll-free e-frame of §6.2.
 
@@ -976,14 +1044,7 @@ def waypoint_task_k(gp, work, i, q_na, w_na_a, p_n, v_n, p_wp_n, q_out, w_out):
         _set3(e3, 0.0, 0.0, 1.0)
         quat_from_two_vectors_k(e1, e_a, e3, True, _TWO_VECTORS_MIN_NORM, q_out)
     else:  # eqs. 5-6, roll-free: q = q_z(chi) (x) q_y(gamma) (PHYSICS §6.2)
-        chi = math.atan2(e_a[1], e_a[0])
-        gam = math.atan2(-e_a[2], math.hypot(e_a[0], e_a[1]))
-        cz, sz = math.cos(0.5 * chi), math.sin(0.5 * chi)
-        cy, sy = math.cos(0.5 * gam), math.sin(0.5 * gam)
-        q_out[0] = cz * cy
-        q_out[1] = -(sz * sy)
-        q_out[2] = cz * sy
-        q_out[3] = sz * cy
+        roll_free_k(e_a, q_out)
     s = norm3(e_n)  # eq. 4: e^e = [|e^n|, 0, 0]
     # eq. 7 with the true S^+ and |e| >= e_min: w_ne^e = S^+(e^e) R_n^e v^n
     _los_rate_k(0, s, q_out, R_a_n, w_na_a, e_a, minus_v, gp.e_min, work, i, w_out)
