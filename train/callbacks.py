@@ -12,7 +12,12 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from uav_subsume_env._atomic import atomic_path, atomic_write_text
 
-__all__ = ["EpisodeOutcomeCallback", "HarnessEvalCallback", "save_model"]
+__all__ = [
+    "EpisodeOutcomeCallback",
+    "HarnessEvalCallback",
+    "RunProgressBar",
+    "save_model",
+]
 
 
 def save_model(model: Any, path: Path, meta: dict[str, Any]) -> Path:
@@ -60,6 +65,16 @@ class EpisodeOutcomeCallback(BaseCallback):
             self.logger.record(f"rollout/{name}", float(np.mean(o == k)))
         self.logger.record("rollout/episodes", self.episodes)
 
+    def get_state(self) -> dict[str, Any]:
+        """The window and count a resumed run continues (:mod:`train.checkpoint`)."""
+        return {"outcomes": list(self.outcomes), "episodes": self.episodes}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`get_state`'s dict."""
+        self.outcomes.clear()
+        self.outcomes.extend(state["outcomes"])
+        self.episodes = int(state["episodes"])
+
 
 class HarnessEvalCallback(BaseCallback):
     """Every ``every`` timesteps: save the model, evaluate it with
@@ -104,6 +119,22 @@ class HarnessEvalCallback(BaseCallback):
             self.evaluate_now()
         return True
 
+    def get_state(self) -> dict[str, Any]:
+        """The next evaluation step, the best score and the history so far."""
+        return {"next": self._next, "best": self.best, "history": list(self.history)}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`get_state`'s dict and rewrite ``eval/history.jsonl`` to its
+        history (rows of evaluations after the checkpoint are dropped: the resumed
+        run makes them again)."""
+        self._next = int(state["next"])
+        self.best = None if state["best"] is None else tuple(state["best"])
+        self.history = [dict(r) for r in state["history"]]
+        path = self.run_dir / "eval" / "history.jsonl"
+        if path.exists() or self.history:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in self.history))
+
     def evaluate_now(self) -> dict[str, Any]:
         """Evaluate the current model; returns the harness summary."""
         from uav_subsume_env.evaluation import evaluate
@@ -145,3 +176,36 @@ class HarnessEvalCallback(BaseCallback):
         if self.verbose:
             print(f"eval @ {self.num_timesteps}: {row}", flush=True)
         return s
+
+
+class RunProgressBar(BaseCallback):
+    """One progress bar over a whole run learnt in several ``learn`` calls (SB3's
+    ``progress_bar=True`` draws a new bar per call); starts at the model's timesteps
+    (a resumed run) and ends at ``total``. Call :meth:`close` after the last call."""
+
+    def __init__(self, total: int) -> None:
+        super().__init__()
+        self.total = int(total)
+        self.pbar: Any = None
+
+    def _on_training_start(self) -> None:
+        if self.pbar is None:
+            import warnings
+
+            from tqdm import TqdmExperimentalWarning
+            from tqdm.rich import tqdm
+
+            with warnings.catch_warnings():  # "rich is experimental", as SB3 does
+                warnings.simplefilter("ignore", TqdmExperimentalWarning)
+                self.pbar = tqdm(total=self.total, initial=self.model.num_timesteps)
+
+    def _on_step(self) -> bool:
+        self.pbar.update(self.training_env.num_envs)
+        return True
+
+    def close(self) -> None:
+        """Close the bar (nothing when none was drawn)."""
+        if self.pbar is not None:
+            self.pbar.refresh()
+            self.pbar.close()
+            self.pbar = None

@@ -12,6 +12,13 @@ A run folder (``runs/<name>-<time>/`` unless ``--run-dir``) gets ``config.json``
 ``best_model.zip``, and the final ``model.zip`` with its ``model.json`` sidecar, which
 the evaluation CLI loads as ``--policy sb3:runs/<run>/model.zip``.
 
+A run killed at any moment continues from its latest checkpoint to the configured
+total with ``--resume`` (SB3 and RLlib runs; the run folder's own ``config.json``);
+an SB3 run so resumed ends with the parameters of an uninterrupted one, bit for bit
+(:mod:`train.checkpoint`)::
+
+    python -m train --resume runs/trap_escape_ppo
+
 ``--backend rllib`` trains the same config with RLlib PPO on Ray instead (one shared
 policy, env runners as Ray actors; :mod:`train.rllib`); its final checkpoint loads
 as ``--policy rllib:runs/<run>``::
@@ -38,12 +45,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from uav_subsume_env._atomic import atomic_write_text
+import numpy as np
 
-from .config import TrainConfig, apply_overrides, load_config
+from uav_subsume_env._atomic import atomic_write_text
+from uav_subsume_env.overrides import add_import_option, import_modules
+
+from .config import TrainConfig, apply_overrides, config_from_dict, load_config
 from .final_eval import final_evaluation
 
-__all__ = ["add_arguments", "run", "main", "train", "resolve_device"]
+__all__ = ["add_arguments", "run", "resume", "main", "train", "resolve_device"]
 
 _DEFAULT_CONFIG = Path(__file__).parent / "configs" / "trap_escape_ppo.toml"
 
@@ -74,12 +84,22 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override any config key, e.g. env.overrides.time_limit=60",
     )
+    add_import_option(
+        p, "one that registers guidance layers (register_layer) named in env.layers"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("-v", "--verbose", type=int, default=1)
     p.add_argument(
+        "--resume",
+        default=None,
+        metavar="RUN_DIR",
+        help="continue the run in RUN_DIR from its latest checkpoint to its "
+        "configured total (its own config.json and backend; sb3 and rllib)",
+    )
+    p.add_argument(
         "--backend",
         choices=("sb3", "rllib", "benchmarl"),
-        default="sb3",
+        default=None,
         help="sb3 (default): stable-baselines3 in this process; rllib: RLlib PPO on "
         "Ray, one shared policy, env runners as Ray actors (needs the ray extra; "
         "see train/rllib.py); benchmarl: MAPPO, IPPO or MASAC with BenchMARL "
@@ -194,22 +214,50 @@ def train(
     run_dir: str | Path,
     progress: bool = True,
     verbose: int = 1,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Train ``cfg`` into ``run_dir``; returns a result dict (paths, timings, eval).
 
     The env is a :class:`~uav_subsume_env.envs.vector.UavSubsumeVecEnv` of
-    ``cfg.env.n_envs`` envs; checkpoints and harness evaluations run as callbacks;
-    the final model is ``run_dir/model.zip`` (+ ``model.json``).
+    ``cfg.env.n_envs`` envs. The run learns in segments of ``cfg.checkpoint_every``
+    timesteps with a complete checkpoint before the first and after each
+    (:mod:`train.checkpoint`); harness evaluations run as a callback; the final model
+    is ``run_dir/model.zip`` (+ ``model.json``).
+
+    Args:
+        resume: continue the run of ``run_dir`` from its latest checkpoint (``cfg``
+            must be its ``config.json``; see :func:`resume`).
     """
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.callbacks import CallbackList
+    from stable_baselines3.common.utils import configure_logger
 
     from uav_subsume_env.envs.vector import UavSubsumeVecEnv
 
-    from .callbacks import EpisodeOutcomeCallback, HarnessEvalCallback, save_model
+    from .callbacks import (
+        EpisodeOutcomeCallback,
+        HarnessEvalCallback,
+        RunProgressBar,
+        save_model,
+    )
+    from .checkpoint import (
+        load_sb3_checkpoint,
+        save_sb3_checkpoint,
+        segment_seeds,
+        set_rng_state,
+    )
 
+    _check_sb3(cfg)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2))
+    if not resume:
+        atomic_write_text(
+            run_dir / "config.json",
+            json.dumps(dict(cfg.to_dict(), backend="sb3"), indent=2),
+        )
+        # a fresh run in a used folder: the old result would mark it complete,
+        # the old manifest would resume the old run
+        (run_dir / "result.json").unlink(missing_ok=True)
+        (run_dir / "checkpoints" / "latest.json").unlink(missing_ok=True)
     if cfg.torch_threads:
         import torch
 
@@ -230,16 +278,16 @@ def train(
         "layers": list(venv.layers),
         "config": cfg.name,
     }
-    model = make_model(cfg, venv, run_dir, device)
-    cbs: list[Any] = [EpisodeOutcomeCallback()]
-    if cfg.checkpoint_every:
-        cbs.append(
-            CheckpointCallback(
-                max(1, cfg.checkpoint_every // venv.num_envs),
-                str(run_dir / "checkpoints"),
-                name_prefix=cfg.algo,
-            )
-        )
+    state: dict[str, Any] | None = None
+    if resume:
+        model, state = load_sb3_checkpoint(run_dir, cfg.algo, venv, device)
+    else:
+        model = make_model(cfg, venv, run_dir, device)
+    # one TensorBoard run folder (tb/<algo>_<i>) for the whole run, resumed or not
+    tb = configure_logger(0, str(run_dir / "tb"), cfg.algo, not resume)
+    model.set_logger(tb)
+    outcomes = EpisodeOutcomeCallback()
+    cbs: list[Any] = [outcomes]
     ev = cfg.eval
     eval_ov = {**ov, **{k: _t(v) for k, v in ev.overrides.items()}}
     evcb = None
@@ -256,22 +304,70 @@ def train(
             verbose=verbose,
         )
         cbs.append(evcb)
+    bar = RunProgressBar(cfg.total_timesteps) if progress else None
+    if bar is not None:
+        cbs.append(bar)
+    segment, wall_before = 0, 0.0
+    if state is not None:
+        segment, wall_before = int(state["segment"]), float(state["train_wall_s"])
+        outcomes.set_state(state["outcomes"])
+        if evcb is not None:
+            evcb.set_state(state["eval"])
+        venv.episodes_done = int(state["episodes"])
+        # last: loading the model and building the callbacks drew from them
+        set_rng_state(state["rng"])
+        model.action_space.np_random.bit_generator.state = state["action_space_rng"]
     if verbose:
+        what = f"resuming at {model.num_timesteps} of" if resume else "for"
         print(
             f"training {cfg.algo.upper()} on {cfg.env.scenario} x {cfg.env.n_envs} "
-            f"envs ({venv.num_envs} UAV slots, layers {venv.layers}) for "
+            f"envs ({venv.num_envs} UAV slots, layers {venv.layers}) {what} "
             f"{cfg.total_timesteps} steps on {device}; run folder {run_dir}",
             file=sys.stderr,
             flush=True,
         )
     t0 = time.perf_counter()
-    model.learn(
-        cfg.total_timesteps,
-        callback=CallbackList(cbs),
-        progress_bar=progress,
-        tb_log_name=cfg.algo,
-    )
-    wall = time.perf_counter() - t0
+
+    def checkpoint() -> None:
+        save_sb3_checkpoint(
+            model,
+            run_dir,
+            cfg.algo,
+            meta,
+            {
+                "segment": segment,
+                "train_wall_s": wall_before + time.perf_counter() - t0,
+                "outcomes": outcomes.get_state(),
+                "eval": None if evcb is None else evcb.get_state(),
+                "episodes": int(venv.episodes_done),
+            },
+        )
+
+    if not resume:
+        checkpoint()
+    every = cfg.checkpoint_every
+    try:
+        while model.num_timesteps < cfg.total_timesteps:
+            n = model.num_timesteps
+            end = (n // every + 1) * every if every else cfg.total_timesteps
+            end = min(end, cfg.total_timesteps)
+            # the env state is not in a checkpoint: every segment starts from a reset
+            # seeded by (seed, segment), resumed or not
+            venv.seed_each(segment_seeds(cfg.seed, segment, cfg.env.n_envs))
+            model._last_obs = venv.reset()
+            model._last_episode_starts = np.ones((venv.num_envs,), dtype=bool)
+            model.learn(
+                end - n,
+                callback=CallbackList(cbs),
+                reset_num_timesteps=False,
+                tb_log_name=cfg.algo,
+            )
+            segment += 1
+            checkpoint()
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = wall_before + time.perf_counter() - t0
     path = save_model(model, run_dir / "model.zip", meta)
     result: dict[str, Any] = {
         "model": str(path),
@@ -281,7 +377,10 @@ def train(
         "steps_per_s": round(model.num_timesteps / max(wall, 1e-9), 1),
         "device": device,
         "episodes": int(venv.episodes_done),
+        "segments": segment,
     }
+    if state is not None:
+        result["resumed_at"] = int(state["timesteps"])
     if evcb is not None:
         result["eval_history"] = evcb.history
     if ev.final_episodes:
@@ -299,34 +398,54 @@ def _t(v: Any) -> Any:
     return tuple(_t(x) for x in v) if isinstance(v, list) else v
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the training described by parsed ``args`` (see :func:`add_arguments`)."""
-    if getattr(args, "backend", "sb3") == "benchmarl":
-        from .benchmarl import run_benchmarl
+#: Options that change what a run trains: --resume takes them from its config.json.
+_NOT_WITH_RESUME = (
+    "config",
+    "algo",
+    "total_timesteps",
+    "n_envs",
+    "seed",
+    "device",
+    "run_dir",
+    "eval_every",
+    "eval_episodes",
+    "final_eval_episodes",
+    "checkpoint_every",
+    "algorithm",
+    "frames",
+)
+_RLLIB_ONLY = ("num_env_runners", "ray_address", "ray_num_cpus", "max_iterations")
 
-        return run_benchmarl(args)
-    given = [o for o in ("algorithm", "frames") if getattr(args, o, None) is not None]
-    if given:
-        flags = ", ".join("--" + o for o in given)
-        print(f"error: {flags} need --backend benchmarl", file=sys.stderr)
-        return 2
-    try:
-        cfg = _config_from_args(args)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    backend = getattr(args, "backend", "sb3")
-    rllib_only = ("num_env_runners", "ray_address", "ray_num_cpus", "max_iterations")
-    if backend != "rllib":
-        given = [o for o in rllib_only if getattr(args, o, None) is not None]
-        if given:
-            flags = ", ".join("--" + o.replace("_", "-") for o in given)
-            print(f"error: {flags} need --backend rllib", file=sys.stderr)
-            return 2
-    if args.run_dir:
-        run_dir = Path(args.run_dir)
-    else:
-        run_dir = Path(args.out) / f"{cfg.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+def _error(msg: str) -> int:
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _check_sb3(cfg: TrainConfig) -> None:
+    """Config errors of the SB3 backend found before anything is built."""
+    if cfg.algo_kwargs.get("optimize_memory_usage"):
+        raise ValueError(
+            "algo_kwargs.optimize_memory_usage: the replay buffer's next observation "
+            "would cross the env reset of every checkpoint segment (set it false)"
+        )
+
+
+def _rllib_flags(args: argparse.Namespace) -> str:
+    given = [o for o in _RLLIB_ONLY if getattr(args, o, None) is not None]
+    return ", ".join("--" + o.replace("_", "-") for o in given)
+
+
+def _run_backend(
+    args: argparse.Namespace,
+    backend: str,
+    cfg: TrainConfig,
+    run_dir: Path,
+    resuming: bool,
+) -> int:
+    """Train with ``backend``; a config or resume error is one line (exit code 2)."""
+    from .checkpoint import NotResumable
+
     if backend == "rllib":
         from .rllib import train_rllib
 
@@ -339,15 +458,115 @@ def run(args: argparse.Namespace) -> int:
                 num_cpus=args.ray_num_cpus,
                 max_iterations=args.max_iterations,
                 verbose=args.verbose,
+                resume=resuming,
             )
+        except ValueError as e:  # NotResumable included
+            return _error(str(e))
+    else:
+        try:
+            _check_sb3(cfg)
         except ValueError as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-        print(json.dumps(result, indent=2, default=str))
-        return 0
-    result = train(cfg, run_dir, progress=not args.no_progress, verbose=args.verbose)
+            return _error(str(e))
+        try:
+            result = train(
+                cfg,
+                run_dir,
+                progress=not args.no_progress,
+                verbose=args.verbose,
+                resume=resuming,
+            )
+        except NotResumable as e:
+            return _error(str(e))
     print(json.dumps(result, indent=2, default=str))
     return 0
+
+
+def resume(args: argparse.Namespace) -> int:
+    """``--resume RUN_DIR``: continue the run of that folder from its latest
+    checkpoint to its configured total (its own ``config.json``, its backend).
+
+    A folder without a run config or checkpoint, or with other options that change
+    the training, is a one-line error (exit code 2); a finished run (its
+    ``result.json`` written) says so and returns 0.
+    """
+    from .checkpoint import (
+        RLLIB_FORMAT,
+        SB3_FORMAT,
+        NotResumable,
+        read_manifest,
+        read_run,
+        remove_leftovers,
+    )
+
+    run_dir = Path(args.resume)
+    given = [o for o in _NOT_WITH_RESUME if getattr(args, o, None) is not None]
+    flags = ["--" + o.replace("_", "-") for o in given]
+    flags += ["--set"] if getattr(args, "set", None) else []
+    if flags:
+        return _error(
+            f"{', '.join(flags)}: --resume continues {run_dir} with its own "
+            "config.json (drop them)"
+        )
+    try:
+        d, backend = read_run(run_dir)
+    except NotResumable as e:
+        return _error(str(e))
+    if args.backend is not None and args.backend != backend:
+        return _error(f"{run_dir} is a {backend} run, not {args.backend}")
+    if backend != "rllib" and _rllib_flags(args):
+        return _error(f"{_rllib_flags(args)} need --backend rllib")
+    try:
+        cfg = config_from_dict(d)
+    except (ValueError, TypeError) as e:
+        return _error(f"{run_dir / 'config.json'}: {e}")
+    done = run_dir / "result.json"
+    if done.is_file():
+        try:
+            steps = json.loads(done.read_text()).get("timesteps")
+        except ValueError:
+            steps = "?"
+        print(
+            f"{run_dir}: the run is complete ({steps} of {cfg.total_timesteps} "
+            "timesteps, result.json written); nothing to resume",
+            file=sys.stderr,
+        )
+        return 0
+    try:
+        read_manifest(run_dir, RLLIB_FORMAT if backend == "rllib" else SB3_FORMAT)
+    except NotResumable as e:
+        return _error(str(e))
+    remove_leftovers(run_dir)
+    return _run_backend(args, backend, cfg, run_dir, resuming=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the training described by parsed ``args`` (see :func:`add_arguments`)."""
+    try:
+        import_modules(getattr(args, "imports", None) or ())
+    except ValueError as e:
+        return _error(str(e))
+    if getattr(args, "resume", None):
+        return resume(args)
+    backend = getattr(args, "backend", None) or "sb3"
+    if backend == "benchmarl":
+        from .benchmarl import run_benchmarl
+
+        return run_benchmarl(args)
+    given = [o for o in ("algorithm", "frames") if getattr(args, o, None) is not None]
+    if given:
+        flags = ", ".join("--" + o for o in given)
+        return _error(f"{flags} need --backend benchmarl")
+    try:
+        cfg = _config_from_args(args)
+    except ValueError as e:
+        return _error(str(e))
+    if backend != "rllib" and _rllib_flags(args):
+        return _error(f"{_rllib_flags(args)} need --backend rllib")
+    if args.run_dir:
+        run_dir = Path(args.run_dir)
+    else:
+        run_dir = Path(args.out) / f"{cfg.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    return _run_backend(args, backend, cfg, run_dir, resuming=False)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

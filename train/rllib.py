@@ -36,13 +36,24 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from uav_subsume_env._atomic import atomic_write_text
 
+from .checkpoint import (
+    MANIFEST,
+    RLLIB_FORMAT,
+    NotResumable,
+    read_manifest,
+    write_manifest,
+)
 from .config import TrainConfig
 from .final_eval import final_evaluation
 
@@ -168,12 +179,24 @@ def _sidecar(cfg: TrainConfig, conf: Any, layers: tuple[str, ...], steps: int) -
 
 
 def save_checkpoint(algo: Any, path: Path, sidecar: dict) -> Path:
-    """``algo.save_to_path(path)`` plus the ``uav_policy.json`` sidecar."""
+    """``algo.save_to_path`` plus the ``uav_policy.json`` sidecar, written to a
+    temporary folder beside ``path`` and renamed to it (an older ``path`` is
+    replaced): a killed run leaves no half-written checkpoint under ``path``."""
     from uav_subsume_env.evaluation.rllib_policy import SIDECAR
 
     path = Path(path).resolve()
-    algo.save_to_path(str(path))
-    atomic_write_text(path / SIDECAR, json.dumps(sidecar, indent=2) + "\n")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    token = f"{os.getpid()}.{time.time_ns()}"
+    tmp = path.with_name(f".{path.name}.{token}.tmp")
+    algo.save_to_path(str(tmp))
+    atomic_write_text(tmp / SIDECAR, json.dumps(sidecar, indent=2) + "\n")
+    old = None
+    if path.exists():
+        old = path.with_name(f".{path.name}.{token}.old")
+        os.replace(path, old)
+    os.replace(tmp, path)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
     return path
 
 
@@ -223,6 +246,7 @@ def train_rllib(
     num_cpus: int | None = None,
     max_iterations: int | None = None,
     verbose: int = 1,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Train ``cfg`` with RLlib PPO into ``run_dir``; returns a result dict.
 
@@ -234,9 +258,16 @@ def train_rllib(
         ray_address: an existing Ray cluster; None: a local Ray (or the connected
             one).
         num_cpus: CPUs of a local Ray started here (default: all).
-        max_iterations: stop after this many ``train()`` iterations even before
-            ``total_timesteps``.
+        max_iterations: stop after this many ``train()`` iterations (counted over
+            the whole run, a resumed one included) even before ``total_timesteps``.
         verbose: 0 silent, 1 one line per iteration on stderr.
+        resume: continue the run of ``run_dir`` from the checkpoint named by
+            ``checkpoints/latest.json`` (``cfg`` must be its ``config.json``): the
+            algorithm's state is restored into a freshly built one (weights,
+            optimiser, connectors, iteration and step counters), ``progress.jsonl``
+            and ``eval/history.jsonl`` are cut back to that checkpoint, and the env
+            runners are seeded from ``(seed, iteration)`` so that they do not fly
+            the first iteration's episodes again. Not bit for bit.
 
     Returns:
         Paths (``checkpoint``, ``run_dir``), agent steps, iterations, timings
@@ -253,16 +284,29 @@ def train_rllib(
     if max_iterations is not None and max_iterations < 1:
         raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
     run_dir = Path(run_dir).resolve()
+    man: dict[str, Any] | None = None
+    if resume:
+        man = read_manifest(run_dir, RLLIB_FORMAT)
+        if not (run_dir / man["checkpoint"]).is_dir():
+            raise NotResumable(
+                f"{run_dir / 'checkpoints' / MANIFEST}: its checkpoint "
+                f"{man['checkpoint']} is missing"
+            )
     ov = cfg.env.scenario_overrides()
     probe = make_parallel_env({"scenario": cfg.env.scenario, "overrides": ov})
     layers = tuple(probe.layers)
     probe.close()
     ray = import_ray()
     run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(
-        run_dir / "config.json",
-        json.dumps(dict(cfg.to_dict(), backend="rllib"), indent=2),
-    )
+    if not resume:
+        atomic_write_text(
+            run_dir / "config.json",
+            json.dumps(dict(cfg.to_dict(), backend="rllib"), indent=2),
+        )
+        # a fresh run in a used folder: the old result would mark it complete,
+        # the old manifest would resume the old run
+        (run_dir / "result.json").unlink(missing_ok=True)
+        (run_dir / "checkpoints" / "latest.json").unlink(missing_ok=True)
     if cfg.torch_threads:
         import torch
 
@@ -271,25 +315,57 @@ def train_rllib(
     try:
         register_rllib_env()
         conf = build_algorithm_config(cfg, num_env_runners)
+        if man is not None and "seed" not in cfg.algo_kwargs.get("debugging", {}):
+            ss = np.random.SeedSequence([cfg.seed, int(man["iteration"])])
+            conf = conf.debugging(seed=int(ss.generate_state(1)[0] % 2**31))
         t_build = time.perf_counter()
         algo = conf.build_algo()
+        if man is not None:
+            algo.restore_from_path(str(run_dir / man["checkpoint"]))
         build_s = time.perf_counter() - t_build
+        steps, wall_before = 0, 0.0
+        rows: list[dict[str, Any]] = []
+        history: list[dict[str, Any]] = []
+        if man is None:
+            atomic_write_text(run_dir / "progress.jsonl", "")
+        else:
+            steps, wall_before = int(man["agent_steps"]), float(man["train_wall_s"])
+            rows = _cut_jsonl(run_dir / "progress.jsonl", "agent_steps", steps)
+            history = _cut_jsonl(run_dir / "eval" / "history.jsonl", "timesteps", steps)
         if verbose:
+            what = f"resuming at {steps} of" if resume else "for"
             print(
                 f"training RLlib PPO on {cfg.env.scenario} (shared policy, layers "
                 f"{layers}) with {conf.num_env_runners} env runners x "
-                f"{conf.num_envs_per_env_runner} envs for {cfg.total_timesteps} agent "
-                f"steps; run folder {run_dir}",
+                f"{conf.num_envs_per_env_runner} envs {what} {cfg.total_timesteps} "
+                f"agent steps; run folder {run_dir}",
                 file=sys.stderr,
                 flush=True,
             )
-        atomic_write_text(run_dir / "progress.jsonl", "")
-        rows: list[dict[str, Any]] = []
-        history: list[dict[str, Any]] = []
-        t0 = time.perf_counter()
-        steps, next_ckpt, next_eval = 0, cfg.checkpoint_every, cfg.eval.every
+        t0, n0 = time.perf_counter(), len(rows)
+        every, ev_every = cfg.checkpoint_every, cfg.eval.every
+        next_ckpt = (steps // every + 1) * every if every else 0
+        next_eval = (steps // ev_every + 1) * ev_every if ev_every else 0
+
+        def checkpoint(path: Path) -> Path:
+            """A checkpoint, then the manifest naming it (written last)."""
+            ckpt = save_checkpoint(algo, path, _sidecar(cfg, conf, layers, steps))
+            write_manifest(
+                run_dir,
+                {
+                    "format": RLLIB_FORMAT,
+                    "checkpoint": str(ckpt.relative_to(run_dir)),
+                    "agent_steps": steps,
+                    "iteration": len(rows),
+                    "train_wall_s": wall_before + time.perf_counter() - t0,
+                },
+            )
+            return ckpt
+
         try:
-            while True:
+            while steps < cfg.total_timesteps and not (
+                max_iterations and len(rows) >= max_iterations
+            ):
                 result = algo.train()
                 prev, steps = steps, _agent_steps(result)
                 if steps <= prev:
@@ -299,7 +375,9 @@ def train_rllib(
                         file=sys.stderr,
                         flush=True,
                     )
-                row = _iteration_row(result, steps, time.perf_counter() - t0)
+                row = _iteration_row(
+                    result, steps, wall_before + time.perf_counter() - t0
+                )
                 rows.append(row)
                 with open(run_dir / "progress.jsonl", "a") as f:
                     f.write(json.dumps(row) + "\n")
@@ -314,31 +392,19 @@ def train_rllib(
                         flush=True,
                     )
                 ckpt = None
-                if cfg.checkpoint_every and steps >= next_ckpt:
-                    ckpt = save_checkpoint(
-                        algo,
-                        run_dir / "checkpoints" / f"step_{steps:09d}",
-                        _sidecar(cfg, conf, layers, steps),
-                    )
-                    while next_ckpt <= steps:
-                        next_ckpt += cfg.checkpoint_every
-                if cfg.eval.every and steps >= next_eval:
+                step_dir = run_dir / "checkpoints" / f"step_{steps:09d}"
+                if every and steps >= next_ckpt:
+                    ckpt = checkpoint(step_dir)
+                    next_ckpt = (steps // every + 1) * every
+                if ev_every and steps >= next_eval:
                     if ckpt is None:
-                        ckpt = save_checkpoint(
-                            algo,
-                            run_dir / "checkpoints" / f"step_{steps:09d}",
-                            _sidecar(cfg, conf, layers, steps),
-                        )
+                        ckpt = checkpoint(step_dir)
                     history.append(_evaluate(cfg, ckpt, steps, run_dir, verbose))
-                    while next_eval <= steps:
-                        next_eval += cfg.eval.every
-                done = steps >= cfg.total_timesteps
-                if done or (max_iterations and len(rows) >= max_iterations):
-                    break
-            wall = time.perf_counter() - t0
-            final = save_checkpoint(
-                algo, run_dir / "checkpoint", _sidecar(cfg, conf, layers, steps)
-            )
+                    next_eval = (steps // ev_every + 1) * ev_every
+            wall = wall_before + time.perf_counter() - t0
+            final = run_dir / "checkpoint"
+            if man is None or man["checkpoint"] != "checkpoint" or len(rows) > n0:
+                final = checkpoint(final)
         finally:
             algo.stop()
     finally:
@@ -352,6 +418,7 @@ def train_rllib(
         "run_dir": str(run_dir),
         "iterations": len(rows),
         "timesteps": steps,
+        **({"resumed_at": int(man["agent_steps"])} if man is not None else {}),
         "build_s": round(build_s, 2),
         "train_wall_s": round(wall, 2),
         "agent_steps_per_s": round(steps / max(wall, 1e-9), 1),
@@ -369,6 +436,23 @@ def train_rllib(
         run_dir / "result.json", json.dumps(result_d, indent=2, default=str)
     )
     return result_d
+
+
+def _cut_jsonl(path: Path, key: str, limit: int) -> list[dict[str, Any]]:
+    """The rows of ``path`` (JSON lines) with ``row[key] <= limit``; the file is
+    rewritten to them (rows past a resumed checkpoint are made again)."""
+    if not path.is_file():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except ValueError:  # a line cut by the kill
+            continue
+        if isinstance(row, dict) and int(row.get(key, limit + 1)) <= limit:
+            rows.append(row)
+    atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in rows))
+    return rows
 
 
 def _eval_overrides(cfg: TrainConfig) -> dict[str, Any]:

@@ -166,3 +166,31 @@ def test_training_is_deterministic():
         model.learn(64)
         params.append(torch.cat([p.flatten() for p in model.policy.parameters()]))
     assert torch.equal(params[0], params[1])
+
+
+def test_trains_a_residual_beside_a_registered_layer(tmp_path, capsys):
+    """``--import`` registers a user layer that ``env.layers`` names; a module that
+    does not import is a one-line error."""
+    import argparse
+
+    base = [
+        "--config", str(CONFIG), "--total-timesteps", "256", "--n-envs", "2",
+        "--eval-every", "0", "--final-eval-episodes", "0", "--no-progress",
+        "--verbose", "0", "--set", "algo_kwargs.n_steps=64",
+        "--set", "algo_kwargs.batch_size=64", "--set", "env.overrides.time_limit=3.0",
+    ]  # fmt: skip
+    layers = '["waypoint","residual","idle_layer","collision","uav","ground","wind"]'
+    p = add_arguments(argparse.ArgumentParser())
+    args = p.parse_args(
+        [*base, "--run-dir", str(tmp_path / "bad"), "--import", "no_such_module_x"]
+    )
+    assert run(args) == 2
+    assert "no_such_module_x" in capsys.readouterr().err
+    sys.path.insert(0, str(ROOT / "tests" / "train"))
+    args = p.parse_args(
+        [*base, "--run-dir", str(tmp_path / "ok"), "--import", "train_layer_defs",
+         "--set", f"env.layers={layers}"]
+    )  # fmt: skip
+    assert run(args) == 0
+    side = json.loads((tmp_path / "ok" / "model.json").read_text())
+    assert "idle_layer" in json.dumps(side)

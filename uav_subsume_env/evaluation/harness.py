@@ -28,6 +28,7 @@ and its minima folded into the next kept sample, and event samples are always ke
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import json
 import math
@@ -80,6 +81,9 @@ class EvalSpec:
         overrides: scenario field overrides (``parallel_env(scenario, **overrides)``).
         record_every: keep one sample every this many physics substeps.
         engine: ``"auto"``, ``"env"`` or ``"batched"``.
+        layer_defs: the registered guidance layers the scenario flies
+            (:func:`~uav_subsume_env.guidance.layers.layer_definitions`), registered
+            in each worker before it builds the env.
     """
 
     scenario: str = "paper"
@@ -87,6 +91,7 @@ class EvalSpec:
     overrides: dict[str, Any] = field(default_factory=dict)
     record_every: int = 10
     engine: str = "auto"
+    layer_defs: tuple[dict[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         if self.engine not in ("auto", "env", "batched"):
@@ -486,6 +491,9 @@ def _chunk_worker(
     spec: EvalSpec, seeds: list[int], keep_records: bool, queue: Any, chunk: int
 ) -> tuple[list[EpisodeMetrics], list[EpisodeRecord] | None]:
     """Worker entry: fly ``seeds``; send progress messages to ``queue``."""
+    from uav_subsume_env.guidance.layers import ensure_registered
+
+    ensure_registered(spec.layer_defs)
 
     def progress(m: EpisodeMetrics) -> None:
         queue.put(("done", chunk, bool(m.success)))
@@ -840,6 +848,12 @@ def evaluate(
     # fail fast, in this process, on a bad scenario / override / policy
     env = make_env(spec)
     resolved = env.scenario
+    from uav_subsume_env.guidance import user_layer_names
+    from uav_subsume_env.guidance.layers import layer_definitions
+
+    layer_defs = layer_definitions(user_layer_names(resolved.resolved_layers))
+    if layer_defs:
+        spec = dataclasses.replace(spec, layer_defs=layer_defs)
     engine_used = _resolve_engine(spec, env)
     if not (engine_used == "batched" and _zero_residual(spec)):
         from .policies import load_policy
@@ -868,6 +882,7 @@ def evaluate(
         "chunk_size": int(chunk_size),
         "record_every": int(record_every),
         "overrides": _plain(ov),
+        **({"registered_layers": _plain(layer_defs)} if layer_defs else {}),
         "safety_limits": asdict(SAFETY_LIMITS),
         "provenance": provenance(resolved),
     }
