@@ -64,9 +64,11 @@ def pettingzoo_loop(seconds: float) -> float:
         if not env.agents:
             seed += 1
             env.reset(seed=seed)
-        acts = {a: rng.uniform(sp.low, sp.high).astype(np.float32) for a in env.agents}
+        # one draw for every live agent per step: the random policy costs ~15 us a
+        # step this way (one draw per agent: ~90 us, a fifth of the step)
+        A = rng.uniform(sp.low, sp.high, (len(env.agents), sp.shape[0]))
         aircraft_s += len(env.agents) * env.scenario.agent_dt
-        env.step(acts)
+        env.step(dict(zip(env.agents, A.astype(np.float32))))
     return aircraft_s / (time.perf_counter() - t0)
 
 

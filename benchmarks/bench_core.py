@@ -37,19 +37,27 @@ def _X0(E: int) -> np.ndarray:
     return np.broadcast_to(x0, (E, 7, 13))
 
 
-def make(E: int) -> Simulator:
-    sim = Simulator(paper_layout(), E, 7, SimConfig())
+def make(E: int, layers: tuple[str, ...] | None = None) -> Simulator:
+    """E paper envs; ``layers``: the guidance layers (default the default list)."""
+    cfg = SimConfig() if layers is None else SimConfig(layers=layers)
+    sim = Simulator(paper_layout(), E, 7, cfg)
     sim.reset(_X0(E), PAPER_WAYPOINTS, list(range(E)))
     return sim
 
 
-def bench(E: int, seconds: float, warm: int = 2000, window: int = 4000) -> float:
+def bench(
+    E: int,
+    seconds: float,
+    warm: int = 2000,
+    window: int = 4000,
+    layers: tuple[str, ...] | None = None,
+) -> float:
     """Aircraft-seconds of live flight per wall-second, timed over substeps
     ``warm .. warm + window`` (20 s to 60 s of flight: the UAVs among the buildings,
     none arrived yet), with fresh episodes until ``seconds`` of wall time are timed.
     Only aircraft alive at the start of a call count."""
     flown, wall = 0.0, 0.0
-    sim = make(E)
+    sim = make(E, layers)
     while wall < seconds:
         sim.reset(_X0(E), PAPER_WAYPOINTS, list(range(E)))
         sim.run(warm)

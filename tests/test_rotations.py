@@ -226,3 +226,13 @@ def test_prop_kinematics_qdot_matches_rdot(q, w):
         rot.quat_to_matrix(q + h * q_dot) - rot.quat_to_matrix(q - h * q_dot)
     ) / (2 * h)
     np.testing.assert_allclose(R_dot_fd, rot.quat_to_matrix(q) @ rot.skew(w), atol=1e-6)
+
+
+def test_dist3_is_the_norm_of_the_difference():
+    from uav_subsume_env.rotations import dist3
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        a, b = rng.normal(0, 100, 3), rng.normal(0, 100, 3)
+        assert dist3(a, b) == pytest.approx(np.linalg.norm(a - b), rel=1e-15)
+        assert dist3(a, b) == dist3(b, a)

@@ -80,6 +80,13 @@ def norm3(a):
 
 
 @kernel
+def dist3(a, b):
+    """|a - b| of two (3,) vectors."""
+    d0, d1, d2 = a[0] - b[0], a[1] - b[1], a[2] - b[2]
+    return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
+@kernel
 def cross_k(a, b, out):
     """out = a x b, (3,)."""
     a0, a1, a2 = a[0], a[1], a[2]

@@ -178,3 +178,61 @@ def test_neighbours_match_a_sorted_reference(E, U, M):
     ref_rel, ref_mask = _neighbours_reference(p, v, alive, E, M)
     assert np.array_equal(mask, ref_mask)
     assert np.array_equal(rel, ref_rel)
+
+
+@pytest.mark.filterwarnings("ignore:scenario 'trap' is not flyable")
+@pytest.mark.parametrize(
+    ("scenario", "ov", "event"),
+    [("city", OV, "truncated"), ("trap", {}, "crashed")],
+)
+def test_step_outcome_against_numpy(scenario, ov, event):
+    """The compiled bookkeeping of a step against the same quantities computed here
+    with numpy from the states before and after: clipping counts, progress term
+    (distance to the waypoint current at the start, /100), reward = terms @ weights
+    (0 for aircraft not flying), terminated = crashed or arrived, truncated at the
+    limit, events masked; each case sees its ``event`` happen."""
+    from uav_subsume_env.envs.observation import reward_weights
+
+    eng = Engine(scenario, 2, **ov)
+    eng.reset([3, 8])
+    w = reward_weights(eng.scenario.rewards)
+    rng = np.random.default_rng(0)
+    steps, seen = 0, 0
+    while eng.sim.alive.any() and steps < eng.max_cycles:
+        A = rng.uniform(-1.5, 1.5, (eng.n, eng.action_dim))
+        live = eng.sim.alive.copy()
+        p0 = eng.sim.x[:, 0:3].copy()
+        wp0 = eng.sim.p_wp_n
+        r = eng.step(A)
+        steps += 1
+        assert np.array_equal(r.live, live)
+        assert np.array_equal(r.clipped, np.where(live, (np.abs(A) > 1).sum(1), 0))
+        d0 = np.linalg.norm(wp0 - p0, axis=1)
+        d1 = np.linalg.norm(wp0 - eng.sim.x[:, 0:3], axis=1)
+        np.testing.assert_allclose(r.reward_terms[:, 0], (d0 - d1) / 100, atol=1e-12)
+        effort = (np.where(live[:, None], np.clip(A, -1, 1), 0.0) ** 2).sum(1)
+        np.testing.assert_allclose(r.reward_terms[:, 5], effort)
+        assert np.all(r.reward_terms[:, 6] == 1.0)
+        np.testing.assert_allclose(
+            r.rewards, np.where(live, r.reward_terms @ w, 0.0), rtol=1e-12, atol=1e-12
+        )
+        crashed, arrived = r.events.crashed, r.events.arrived
+        assert np.array_equal(r.terminated, (crashed | arrived) & live)
+        at_limit = np.repeat(eng.steps >= eng.max_cycles, eng.n_uavs)
+        assert np.array_equal(r.truncated, live & ~r.terminated & at_limit)
+        assert not (crashed & ~live).any() and not (arrived & ~live).any()
+        assert np.array_equal(r.reward_terms[live, 3] == 1.0, crashed[live])
+        assert np.array_equal(r.reward_terms[live, 2] == 1.0, arrived[live])
+        seen += int((r.truncated if event == "truncated" else crashed).sum())
+    assert steps > 5 and seen > 0, (steps, seen)
+
+
+def test_non_finite_action_names_the_slot():
+    eng = Engine("paper", 2)
+    eng.reset([0, 1])
+    A = np.zeros((eng.n, eng.action_dim))
+    A[9, 1] = np.nan
+    with pytest.raises(ValueError, match=r"slot 9 \(env 1, uav_2\)"):
+        eng.step(A)
+    with pytest.raises(ValueError, match=r"shape \(14, 2\), expected \(14, 3\)"):
+        eng.step(np.zeros((eng.n, 2)))

@@ -81,7 +81,7 @@ def residual_commands(
 def decode(
     scenario: Any,
     A: FloatArray,
-    q_nw: FloatArray,
+    q_nw: FloatArray | None,
     n_residual_slots: int,
     delta_max: float,
     margins: tuple[float, float, float] | None,
@@ -91,7 +91,8 @@ def decode(
     Args:
         scenario: the :class:`~uav_subsume_env.envs.scenario.Scenario` (scales).
         A: (n, A) actions within :func:`action_bounds`.
-        q_nw: (n, 4) wind frames at the step start (``guidance`` mode).
+        q_nw: (n, 4) wind frames at the step start (``guidance`` mode; unused, and
+            may be None, in the others).
         n_residual_slots: R.
         delta_max: surface limit [rad] (``surfaces`` effort scale).
         margins: the reward's (wall, AGL, separation) margins [m], passed on (None:

@@ -30,17 +30,19 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from uav_subsume_env._jit import entry_point, kernel
+from uav_subsume_env.rotations import dist3
+
 from . import actions as _actions
 from .core import CRASH_NAMES, Simulator
 from .observation import (
     REWARD_TERMS,
+    ObservationBuilder,
     ObservationLayout,
-    ObsSources,
-    build_observations,
+    ObsInputs,
     make_layout,
-    reward_terms,
+    reward_terms_k,
     reward_weights,
-    sim_sources,
 )
 from .scenario import Scenario, episode_streams, make_scenario
 
@@ -90,6 +92,68 @@ def _outward_f32(a: FloatArray, up: bool) -> NDArray[np.float32]:
     lim = np.float32(np.inf if up else -np.inf)
     bad = (f.astype(np.float64) < a) if up else (f.astype(np.float64) > a)
     return np.where(bad, np.nextafter(f, lim), f).astype(np.float32)
+
+
+@kernel
+def _prepare_actions_k(A, live, lo, hi, out, clipped):
+    """Actions (n, A) of one step: rows of aircraft not ``live`` zeroed, the others
+    clipped into [lo, hi] (``clipped`` counts the entries moved) into ``out``.
+    Returns the first live row with a non-finite entry, or -1 (then nothing else
+    is meaningful)."""
+    n, k = A.shape
+    for i in range(n):
+        clipped[i] = 0
+        if not live[i]:
+            for j in range(k):
+                out[i, j] = 0.0
+            continue
+        for j in range(k):
+            a = A[i, j]
+            if not np.isfinite(a):
+                return i
+            if a < lo[j]:
+                out[i, j] = lo[j]
+                clipped[i] += 1
+            elif a > hi[j]:
+                out[i, j] = hi[j]
+                clipped[i] += 1
+            else:
+                out[i, j] = a
+    return -1
+
+
+@kernel
+def _step_outcome_k(
+    p_start, x, waypoints_n, idx_start, idx_end, crashed, arrived, margin_s, effort,
+    live0, limit, U, weights, do_reward, terms, rewards, terminated, truncated,
+    ev_crashed, ev_arrived, ev_switched,
+):  # fmt: skip
+    """The bookkeeping of one agent step, per aircraft i (env ``i // U``): distances
+    to the waypoint current at the step start (``waypoints_n[i, idx_start[i]]``)
+    from ``p_start`` and from ``x[i, 0:3]`` after, the waypoint switch, the reward
+    terms and their weighted sum (with ``do_reward``; 0 for aircraft not ``live0``),
+    terminated (crashed or arrived), truncated (live, not terminated, ``limit[e]``)
+    and the events, all masked by ``live0``."""
+    for i in range(p_start.shape[0]):
+        live = live0[i]
+        wp = waypoints_n[i, idx_start[i]]
+        d0, d1 = dist3(wp, p_start[i]), dist3(wp, x[i, 0:3])
+        switched = idx_end[i] > idx_start[i] and not arrived[i]
+        if do_reward:
+            reward_terms_k(
+                d0, d1, switched, arrived[i], crashed[i], margin_s[i], effort[i],
+                terms[i],
+            )  # fmt: skip
+            r = 0.0
+            for k in range(weights.shape[0]):
+                r += terms[i, k] * weights[k]
+            rewards[i] = r if live else 0.0
+        done = (crashed[i] or arrived[i]) and live
+        terminated[i] = done
+        truncated[i] = live and not done and limit[i // U]
+        ev_crashed[i] = crashed[i] and live
+        ev_arrived[i] = arrived[i] and live
+        ev_switched[i] = switched and live
 
 
 def check_seed(seed: Any) -> int:
@@ -189,6 +253,9 @@ class Engine:
             self.sim.n_candidates, sc.n_neighbours, W, self.layers
         )
         self.obs_dtype = np.dtype(sc.obs_dtype)
+        self._observer = ObservationBuilder(
+            self.layout, self.n, U, sc.n_neighbours, self.obs_dtype
+        )
         self.trim_state = functools.partial(fw.trim_state, self.airframe, sc.Vd)
         self.action_low, self.action_high = _actions.action_bounds(
             sc.action_mode, len(self.residual_slots), sc.residual_speed,
@@ -213,6 +280,12 @@ class Engine:
         self._seed_seqs = [np.random.SeedSequence() for _ in range(E)]
         self._fresh = np.ones(self.n, bool)  # (re)started since the last substep
         self._was_reset = False
+        self._prep_entry: Any = None  # compiled entry points (see _jit.entry_point)
+        self._outcome_entry: Any = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without the compiled entry points (looked up again after)."""
+        return {**self.__dict__, "_prep_entry": None, "_outcome_entry": None}
 
     # ------------------------------------------------------------------ limits
     @property
@@ -298,6 +371,7 @@ class Engine:
         self.steps[envs] = 0
         self._fresh |= np.repeat(mask, self.n_uavs)
         self._was_reset = True
+        self._observer.invalidate()  # the simulator's arrays may be new ones
         return self.observe()
 
     def respawn(self, uav_mask: Any) -> None:
@@ -326,41 +400,53 @@ class Engine:
         right after a (re)start the wind frame, no rate, V_d and no activity."""
         sim, sc = self.sim, self.scenario
         n, fresh = sim.n, self._fresh
-        out, ref = sim.guidance_out, sim.reference
-        if out is None or ref is None:
+        try:
+            q_nr, w_nr_r, Vd, act = sim.baseline_arrays()  # live arrays, no copies
+        except RuntimeError:  # no guidance output (before a step, or bypassed)
             return (
                 sim.q_nw, np.zeros((n, 3)), np.full(n, sc.Vd),
                 np.zeros((n, len(self.layers)), bool),
             )  # fmt: skip
         if fresh.any():
             return (
-                np.where(fresh[:, None], sim.q_nw, ref.q_nr),
-                np.where(fresh[:, None], 0.0, ref.w_nr_r),
-                np.where(fresh, sc.Vd, out.Vd),
-                np.where(fresh[:, None], False, out.activity),
+                np.where(fresh[:, None], sim.q_nw, q_nr),
+                np.where(fresh[:, None], 0.0, w_nr_r),
+                np.where(fresh, sc.Vd, Vd),
+                np.where(fresh[:, None], False, act),
             )
-        return ref.q_nr, ref.w_nr_r, out.Vd, out.activity
-
-    def sources(self) -> ObsSources:
-        """The observation sources of every aircraft now."""
-        sc = self.scenario
-        q_nr, w_nr, Vd, act = self._baseline()
-        return sim_sources(
-            self.sim, self.n_envs, sc.n_neighbours, self._plan_n, sc.time_limit, q_nr,
-            w_nr, Vd, act,
-        )  # fmt: skip
+        return q_nr, w_nr_r, Vd, act
 
     def observe(self) -> NDArray:
-        """(n, D) observations of every aircraft (finished ones frozen)."""
-        return build_observations(self.layout, self.sources(), self.obs_dtype)
+        """(n, D) observations of every aircraft (finished ones frozen): one
+        compiled call (:class:`~.observation.ObservationBuilder`)."""
+        sim = self.sim
+        q_nr, w_nr, Vd, act = self._baseline()
+        a = sim.kernel_arrays()
+        ks = sim.guidance.kstate
+        f = np.ascontiguousarray
+        inp = ObsInputs(
+            a.x, a.wind_n, a.sens, a.agl, ks.waypoints_n, ks.wp_index, ks.wp_count,
+            f(q_nr, np.float64), f(w_nr, np.float64), f(Vd, np.float64),
+            f(act, np.bool_), a.steps, self._plan_n, a.delta, a.alive,
+        )  # fmt: skip
+        return self._observer(inp, sim.dt, self.scenario.time_limit)
 
     def activity(self) -> BoolArray:
-        """(n, L) layer activity of the last substep (False right after a start)."""
-        return np.asarray(self._baseline()[3], bool)
+        """(n, L) layer activity of the last substep (False right after a start); a
+        copy."""
+        return np.array(self._baseline()[3], bool)
 
     # ------------------------------------------------------------------ step
     def check_actions(self, actions: Any) -> FloatArray:
         """(n, A) float64 actions, shape and finiteness (live rows) checked."""
+        return self._prepare_actions(actions)[0]
+
+    def _prepare_actions(
+        self, actions: Any
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+        """(raw (n, A) float64, clipped into the bounds with rows of aircraft not
+        flying zeroed, (n,) entries clipped); a ValueError names a wrong shape or
+        the first live row with a non-finite entry."""
         n, adim = self.n, self.action_dim
         try:
             A = np.asarray(actions, dtype=np.float64)
@@ -373,15 +459,20 @@ class Engine:
             A = A[:, None]
         if A.shape != (n, adim):
             raise ValueError(f"actions have shape {A.shape}, expected ({n}, {adim})")
-        live = np.asarray(self.sim.alive)
-        bad = ~np.all(np.isfinite(A), axis=1) & live
-        if bad.any():
-            k = int(np.flatnonzero(bad)[0])
+        A = np.ascontiguousarray(A)
+        out = np.empty((n, adim))
+        clipped = np.empty(n, np.int64)
+        args = (A, self.sim.kernel_arrays().alive, self.action_low, self.action_high,
+                out, clipped)  # fmt: skip
+        if self._prep_entry is None:
+            self._prep_entry = entry_point(_prepare_actions_k, args)
+        k = self._prep_entry(*args)
+        if k >= 0:
             raise ValueError(
                 f"non-finite value in the action of slot {k} (env {k // self.n_uavs}, "
                 f"uav_{k % self.n_uavs}): {A[k].tolist()}"
             )
-        return A
+        return A, out, clipped
 
     def step(
         self, actions: Any, *, reward: bool = True, observe: bool = True
@@ -398,40 +489,40 @@ class Engine:
         """
         if not self._was_reset:
             raise RuntimeError("step() called before reset()")
-        sim, sc, U = self.sim, self.scenario, self.n_uavs
-        A = self.check_actions(actions)
-        live0 = np.array(sim.alive)
-        A = np.where(live0[:, None], A, 0.0)
-        lo, hi = self.action_low, self.action_high
-        clipped = np.sum((A < lo) | (A > hi), axis=1)
-        A = np.clip(A, lo, hi)
+        sim, sc, n = self.sim, self.scenario, self.n
+        _, A, clipped = self._prepare_actions(actions)
+        ka = sim.kernel_arrays()  # the live arrays: x is the state after the run too
+        live0 = ka.alive.copy()
         cmd = _actions.decode(
-            sc, A, sim.q_nw, len(self.residual_slots), self.airframe.delta_max,
+            sc, A, sim.q_nw if sc.action_mode == "guidance" else None,
+            len(self.residual_slots), self.airframe.delta_max,
             self._margins if reward else None,
         )  # fmt: skip
-        p_start = np.array(sim.x[:, 0:3])
-        wp_start, idx_start = sim.p_wp_n, sim.wp_index
+        ks = sim.guidance.kstate
+        p_start = ka.x[:, 0:3].copy()
+        idx_start = ks.wp_index.copy()
         crashed, arrived, margin = sim.run(sc.substeps, **cmd.run_kwargs)
         self._fresh[:] = False
         self.steps += 1
-        p_end = sim.x[:, 0:3]
-        d0 = np.linalg.norm(wp_start - p_start, axis=1)
-        d1 = np.linalg.norm(wp_start - p_end, axis=1)
-        switched = (sim.wp_index > idx_start) & ~arrived
-        terms = rew = None
-        if reward:
-            terms = reward_terms(d0, d1, switched, arrived, crashed, margin, cmd.effort)
-            rew = np.where(live0, terms @ self._weights, 0.0)
-        terminated = (crashed | arrived) & live0
-        limit = np.repeat(self.steps >= self._max_cycles, U)
-        truncated = live0 & ~terminated & limit
-        events = StepEvents(
-            crashed & live0, arrived & live0, switched & live0,
-            np.array(sim.collision_kind),
+        T = len(REWARD_TERMS)
+        terms = np.empty((n, T)) if reward else np.empty((0, T))
+        rew = np.empty(n) if reward else np.empty(0)
+        terminated, truncated = np.empty(n, bool), np.empty(n, bool)
+        ev = np.empty((3, n), bool)
+        args = (
+            p_start, ka.x, ks.waypoints_n, idx_start, ks.wp_index,
+            crashed, arrived, margin, cmd.effort, live0, self.steps >= self._max_cycles,
+            self.n_uavs, self._weights, bool(reward), terms, rew, terminated,
+            truncated, ev[0], ev[1], ev[2],
         )  # fmt: skip
+        if self._outcome_entry is None:
+            self._outcome_entry = entry_point(_step_outcome_k, args)
+        self._outcome_entry(*args)
+        events = StepEvents(ev[0], ev[1], ev[2], np.array(sim.collision_kind))
         return StepResult(
-            self.observe() if observe else None, rew, terminated, truncated, events,
-            self.activity(), terms, clipped, live0,
+            self.observe() if observe else None, rew if reward else None,
+            terminated, truncated, events, self.activity(),
+            terms if reward else None, clipped, live0,
         )  # fmt: skip
 
     def env_done(self) -> BoolArray:

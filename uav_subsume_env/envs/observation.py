@@ -27,16 +27,25 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from uav_subsume_env._jit import kernel
+from uav_subsume_env._jit import entry_point, kernel, kernel_inline
+from uav_subsume_env.dynamics.fixedwing import air_data_k, q_bw_k
+from uav_subsume_env.rotations import (
+    quat_conjugate_k,
+    quat_multiply_k,
+    quat_to_matrix_k,
+    quat_to_rotvec_k,
+)
 
 __all__ = [
     "ObsField",
     "ObservationLayout",
-    "ObsSources",
+    "ObservationBuilder",
+    "ObsInputs",
+    "observations_k",
     "make_layout",
     "neighbours",
     "REWARD_TERMS",
-    "reward_terms",
+    "reward_terms_k",
     "reward_weights",
     "clearance_violation",
 ]
@@ -50,6 +59,7 @@ S_REL = 2.0**-8  # relative position: 256 m -> 1
 S_VEL = 2.0**-6  # velocity: 64 m/s -> 1
 S_AGL = 2.0**-8  # height: 256 m -> 1
 S_WIND = 2.0**-4  # wind: 16 m/s -> 1
+ZERO3 = np.zeros(3)  # no gust (a global: a constant array of the kernels)
 
 
 @dataclass(frozen=True, slots=True)
@@ -236,69 +246,11 @@ def make_layout(K: int, M: int, W: int, layers: tuple[str, ...]) -> ObservationL
     )
 
 
-class ObsSources(NamedTuple):
-    """Arrays the observation is built from; first axis = aircraft (n).
-
-    Attributes:
-        x: (n, 13) state.
-        v_n: (n, 3) ground velocity [m/s].
-        vr_n: (n, 3) air-relative velocity [m/s].
-        Va: (n,), alpha: (n,), beta: (n,) air data [m/s, rad, rad].
-        x_w_n: (n, 3) wind-frame x axis.
-        q_nw: (n, 4) wind frame.
-        wind_n: (n, 3) wind [m/s].
-        agl: (n,) height above ground [m].
-        p_wp_n: (n, 3) current waypoint [m]; wp_index: (n,) int; wp_count: (n,) int.
-        p_o_n, p_o_dot_n: (n, K, 3); obstacle_id: (n, K) int; is_uav, valid, in_box:
-            (n, K) bool; roof_D: (n, K) roof NED D [m] (``NO_ROOF`` if none).
-            Obstacle candidates as guidance will see them next substep.
-        p_g_n, p_g_dot_n: (n, 3) ground point and its velocity.
-        q_nr: (n, 4) baseline reference; w_nr_r: (n, 3); Vd: (n,).
-        activity: (n, L) bool.
-        t_frac: (n,) time / time_limit.
-        plan: (n, W, 4) [p_wp (3), R_sw] per waypoint (R_sw = 0 padding).
-        delta: (n, 4) last controls.
-        nb_rel: (n, M, 6) neighbour relative pos/vel (already scaled);
-        nb_mask: (n, M) bool.
-    """
-
-    x: FloatArray
-    v_n: FloatArray
-    vr_n: FloatArray
-    Va: FloatArray
-    alpha: FloatArray
-    beta: FloatArray
-    x_w_n: FloatArray
-    q_nw: FloatArray
-    wind_n: FloatArray
-    agl: FloatArray
-    p_wp_n: FloatArray
-    wp_index: NDArray[np.int64]
-    wp_count: NDArray[np.int64]
-    p_o_n: FloatArray
-    p_o_dot_n: FloatArray
-    obstacle_id: NDArray[np.int64]
-    is_uav: BoolArray
-    valid: BoolArray
-    in_box: BoolArray
-    roof_D: FloatArray
-    p_g_n: FloatArray
-    p_g_dot_n: FloatArray
-    q_nr: FloatArray
-    w_nr_r: FloatArray
-    Vd: FloatArray
-    activity: BoolArray
-    t_frac: FloatArray
-    plan: FloatArray
-    delta: FloatArray
-    nb_rel: FloatArray
-    nb_mask: BoolArray
-
-
 def neighbours(
     p_n: FloatArray, v_n: FloatArray, alive: BoolArray, n_envs: int, M: int
 ) -> tuple[FloatArray, BoolArray]:
-    """The M nearest other live UAVs of the same env, closest first.
+    """The M nearest other live UAVs of the same env, closest first (the kernels of
+    the observation's ``neighbour_rel`` and ``neighbour_mask``).
 
     Args:
         p_n, v_n: (n, 3) positions [m] and ground velocities [m/s], env-major.
@@ -321,187 +273,265 @@ def neighbours(
     dist = np.empty((n, m))
     _neighbours_k(
         np.ascontiguousarray(p_n, np.float64), np.ascontiguousarray(v_n, np.float64),
-        np.ascontiguousarray(alive, np.bool_), U, m, order, dist, rel, mask,
+        np.ascontiguousarray(alive, np.bool_), U, m, order, dist,
+        rel.reshape(n, M * 6), mask,
     )  # fmt: skip
     return rel, mask
 
 
+@kernel_inline
+def nearest_uavs_k(P, alive, U, i, m, order, dist):
+    """The m nearest other live UAVs j of aircraft i's env (rows ``P[j, 0:3]`` the
+    positions, env-major), sorted by squared distance, ties by j, into order (m,)
+    (dist (m,) their squared distances); returns how many (<= m)."""
+    e0 = (i // U) * U
+    cnt = 0
+    for jj in range(U):
+        j = e0 + jj
+        if j == i or not alive[j]:
+            continue
+        dx = P[j, 0] - P[i, 0]
+        dy = P[j, 1] - P[i, 1]
+        dz = P[j, 2] - P[i, 2]
+        d = dx * dx + dy * dy + dz * dz
+        k = cnt if cnt < m else m
+        while k > 0 and d < dist[k - 1]:  # stable: equal d keeps lower j first
+            if k < m:
+                order[k] = order[k - 1]
+                dist[k] = dist[k - 1]
+            k -= 1
+        if k < m:
+            order[k] = j
+            dist[k] = d
+            cnt = min(cnt + 1, m)
+    return cnt
+
+
+@kernel_inline
+def _neighbour_rows_k(P, V, i, cnt, M, order, out, r, c):
+    """``out[r, c:c + 6 M]``: the neighbours ``order[:cnt]`` of aircraft i as
+    [(p_j - p_i) S_REL, (v_j - v_i) S_VEL] (rows of P, V), zero padded to M.
+    Returns the column after them."""
+    for k in range(M):
+        if k < cnt:
+            j = order[k]
+            for a in range(3):
+                out[r, c + a] = (P[j, a] - P[i, a]) * S_REL
+                out[r, c + 3 + a] = (V[j, a] - V[i, a]) * S_VEL
+        else:
+            for a in range(6):
+                out[r, c + a] = 0.0
+        c += 6
+    return c
+
+
 @kernel
 def _neighbours_k(p_n, v_n, alive, U, m, order, dist, rel, mask):
-    """Per aircraft i: the m nearest other live UAVs j of its env (sorted by squared
-    distance, ties by j), ``rel[i, k] = [(p_j - p_i) S_REL, (v_j - v_i) S_VEL]``;
-    order, dist (n, m) scratch; rel, mask zeroed by the caller."""
+    """:func:`neighbours` of every aircraft: rel (n, 6 M), mask (n, M) written."""
+    M = mask.shape[1]
     for i in range(p_n.shape[0]):
-        e0 = (i // U) * U
-        cnt = 0
-        for jj in range(U):
-            j = e0 + jj
-            if j == i or not alive[j]:
-                continue
-            dx = p_n[j, 0] - p_n[i, 0]
-            dy = p_n[j, 1] - p_n[i, 1]
-            dz = p_n[j, 2] - p_n[i, 2]
-            d = dx * dx + dy * dy + dz * dz
-            k = cnt if cnt < m else m
-            while k > 0 and d < dist[i, k - 1]:  # stable: equal d keeps lower j first
-                if k < m:
-                    order[i, k] = order[i, k - 1]
-                    dist[i, k] = dist[i, k - 1]
-                k -= 1
-            if k < m:
-                order[i, k] = j
-                dist[i, k] = d
-                cnt = min(cnt + 1, m)
-        for k in range(cnt):
-            j = order[i, k]
-            for a in range(3):
-                rel[i, k, a] = (p_n[j, a] - p_n[i, a]) * S_REL
-                rel[i, k, 3 + a] = (v_n[j, a] - v_n[i, a]) * S_VEL
-            mask[i, k] = True
+        cnt = nearest_uavs_k(p_n, alive, U, i, m, order[i], dist[i])
+        _neighbour_rows_k(p_n, v_n, i, cnt, M, order[i], rel, i, 0)
+        for k in range(M):
+            mask[i, k] = k < cnt
 
 
-def sim_sources(
-    sim: Any,
-    n_envs: int,
-    n_neighbours: int,
-    plan: FloatArray,
-    time_limit: float,
-    q_nr: FloatArray,
-    w_nr_r: FloatArray,
-    Vd: FloatArray,
-    activity: NDArray[np.bool_],
-) -> ObsSources:
-    """Observation sources from a core ``Simulator``'s read-only views.
+class ObsInputs(NamedTuple):
+    """The live arrays of a core ``Simulator`` and the baseline reference shown, as
+    :func:`observations_k` reads them (first axis n aircraft, env-major; E envs).
 
-    One copy for the PettingZoo env and the SB3 vector env; the baseline's reference
-    (``q_nr`` (n, 4), ``w_nr_r`` (n, 3), ``Vd`` (n,), ``activity`` (n, L)) is passed in
-    because each front end decides what it shows right after a reset.
+    Attributes:
+        x: (n, 13) state; wind_n: (n, 3) wind [m/s]; sens: the simulator's
+        :class:`~uav_subsume_env.guidance.Sensors`; agl: (n,) [m];
+        waypoints_n: (n, W, 3), wp_index, wp_count: (n,) the guidance's waypoints;
+        q_nr: (n, 4), w_nr_r: (n, 3), Vd: (n,), activity: (n, L) bool, the baseline
+        reference shown to each UAV; steps: (E,) substeps since reset; plan:
+        (n, W, 4) flight-plan rows; delta: (n, 4) last controls; alive: (n,) bool.
+    """
+
+    x: FloatArray
+    wind_n: FloatArray
+    sens: Any
+    agl: FloatArray
+    waypoints_n: FloatArray
+    wp_index: NDArray[np.int64]
+    wp_count: NDArray[np.int64]
+    q_nr: FloatArray
+    w_nr_r: FloatArray
+    Vd: FloatArray
+    activity: BoolArray
+    steps: NDArray[np.int64]
+    plan: FloatArray
+    delta: FloatArray
+    alive: BoolArray
+
+
+class ObsWork(NamedTuple):
+    """Per-aircraft scratch of :func:`observations_k` (n first): vr_b (n, 3),
+    R (n, 3, 3), q (n, 2, 4), rv (n, 3), order (n, M) int64, dist (n, M)."""
+
+    vr_b: FloatArray
+    R: FloatArray
+    q: FloatArray
+    rv: FloatArray
+    order: NDArray[np.int64]
+    dist: FloatArray
+
+    @classmethod
+    def empty(cls, n: int, M: int) -> ObsWork:
+        """Scratch for n aircraft and M neighbours."""
+        z = np.zeros
+        return cls(z((n, 3)), z((n, 3, 3)), z((n, 2, 4)), z((n, 3)),
+                   z((n, max(M, 1)), np.int64), z((n, max(M, 1))))  # fmt: skip
+
+
+@kernel_inline
+def _put3(out, i, c, a, scale):
+    out[i, c] = a[0] * scale
+    out[i, c + 1] = a[1] * scale
+    out[i, c + 2] = a[2] * scale
+    return c + 3
+
+
+@kernel
+def observations_k(inp, U, M, dt, time_limit, work, out):
+    """Every aircraft's flat observation (the fields of :func:`make_layout`, in
+    order) into ``out`` (n, D) (float32 or float64: rounded once, from the float64
+    values). ``inp``: :class:`ObsInputs`; U UAVs per env; M neighbours (the m = min(M,
+    U - 1) nearest other live UAVs of the env, closest first, ties by index); dt the
+    physics step and time_limit the episode length [s]; ``work``: :class:`ObsWork`."""
+    x, sens = inp.x, inp.sens
+    n = x.shape[0]
+    K = sens.p_o_n.shape[1]
+    W = inp.plan.shape[1]
+    L = inp.activity.shape[1]
+    m = min(M, U - 1) if U > 1 else 0
+    for i in range(n):
+        xi = x[i]
+        p = xi[0:3]
+        v_n = sens.v_n[i]
+        R, q2, rv = work.R[i], work.q[i], work.rv[i]
+        Va, alpha, beta = air_data_k(xi, inp.wind_n[i], ZERO3, work.vr_b[i])
+        quat_to_matrix_k(xi[6:10], R)  # R_b^n
+        c = _put3(out, i, 0, p, S_POS)
+        c = _put3(out, i, c, v_n, S_VEL)
+        out[i, c] = Va * S_VEL
+        out[i, c + 1] = alpha
+        out[i, c + 2] = beta
+        c += 3
+        for col in range(2):  # attitude: R_b^n[:, 0], R_b^n[:, 1]
+            for r in range(3):
+                out[i, c] = R[r, col]
+                c += 1
+        c = _put3(out, i, c, xi[10:13], 1.0)
+        out[i, c] = inp.agl[i] * S_AGL
+        c += 1
+        wp = inp.waypoints_n[i, inp.wp_index[i]]
+        for k in range(3):
+            out[i, c + k] = (wp[k] - p[k]) * S_POS
+        c += 3
+        out[i, c] = inp.wp_index[i] / max(W, 1)
+        out[i, c + 1] = 1.0 if inp.wp_index[i] >= inp.wp_count[i] - 1 else 0.0
+        c += 2
+        for s in range(K):  # obstacle_rel
+            ok = sens.valid[i, s]
+            for k in range(3):
+                rel_p = (sens.p_o_n[i, s, k] - p[k]) * S_REL
+                rel_v = (sens.p_o_dot_n[i, s, k] - v_n[k]) * S_VEL
+                out[i, c + k] = rel_p if ok else 0.0
+                out[i, c + 3 + k] = rel_v if ok else 0.0
+            c += 6
+        for s in range(K):  # obstacle_flags
+            out[i, c] = 1.0 if sens.valid[i, s] else 0.0
+            out[i, c + 1] = 1.0 if sens.is_uav[i, s] else 0.0
+            out[i, c + 2] = 1.0 if sens.in_box[i, s] else 0.0
+            c += 3
+        # neighbour_rel, neighbour_mask: the m nearest other live UAVs of the env
+        order = work.order[i]
+        P = sens.p_n
+        cnt = nearest_uavs_k(P, inp.alive, U, i, m, order, work.dist[i]) if m else 0
+        c = _neighbour_rows_k(P, sens.v_n, i, cnt, M, order, out, i, c)
+        for k in range(M):
+            out[i, c] = 1.0 if k < cnt else 0.0
+            c += 1
+        c = _put3(out, i, c, inp.wind_n[i], S_WIND)
+        q_bw_k(alpha, beta, q2[0])  # baseline_attitude: rotvec(q_nw* (x) q_nr)
+        quat_multiply_k(xi[6:10], q2[0], q2[0])  # q_nw = q_nb (x) q_bw
+        quat_conjugate_k(q2[0], q2[1])
+        quat_multiply_k(q2[1], inp.q_nr[i], q2[0])
+        quat_to_rotvec_k(q2[0], rv)
+        c = _put3(out, i, c, rv, 1.0)
+        c = _put3(out, i, c, inp.w_nr_r[i], 1.0)
+        out[i, c] = inp.Vd[i] * S_VEL
+        c += 1
+        for k in range(L):
+            out[i, c] = 1.0 if inp.activity[i, k] else 0.0
+            c += 1
+        out[i, c] = inp.steps[i // U] * dt / time_limit
+        c += 1
+        c = _put3(out, i, c, p, S_POS)  # onboard_state
+        c = _put3(out, i, c, xi[3:6], S_VEL)
+        for k in range(4):
+            out[i, c + k] = xi[6 + k]
+        c += 4
+        c = _put3(out, i, c, xi[10:13], 1.0)
+        c = _put3(out, i, c, sens.vr_n[i], S_VEL)  # onboard_air
+        c = _put3(out, i, c, sens.x_w_n[i], 1.0)
+        for s in range(K):  # onboard_obstacles
+            for k in range(3):
+                out[i, c + k] = sens.p_o_n[i, s, k] * S_POS
+                out[i, c + 3 + k] = sens.p_o_dot_n[i, s, k] * S_VEL
+            out[i, c + 6] = sens.obstacle_id[i, s]
+            out[i, c + 7] = 1.0 if sens.is_uav[i, s] else 0.0
+            out[i, c + 8] = 1.0 if sens.valid[i, s] else 0.0
+            out[i, c + 9] = 1.0 if sens.in_box[i, s] else 0.0
+            out[i, c + 10] = sens.roof_D[i, s] * S_POS
+            c += 11
+        c = _put3(out, i, c, sens.p_g_n[i], S_POS)  # onboard_ground
+        c = _put3(out, i, c, sens.p_g_dot_n[i], S_VEL)
+        for w in range(W):  # flight_plan
+            for k in range(4):
+                out[i, c + k] = inp.plan[i, w, k] * S_POS
+            c += 4
+        for k in range(4):  # controls
+            out[i, c + k] = inp.delta[i, k]
+
+
+class ObservationBuilder:
+    """Builds the flat observations of every aircraft of a ``Simulator`` in one
+    compiled call (:func:`observations_k`); the compiled entry point is looked up
+    once per argument types (after a reset: the arrays may be new), not at each
+    call (Numba's dispatcher would type ~30 arrays every time).
 
     Args:
-        sim: the ``envs.core.Simulator`` (E = ``n_envs`` envs, env-major).
-        n_envs: number of envs in the batch.
-        n_neighbours: neighbours per UAV in the observation.
-        plan: the flight-plan rows of the layout.
-        time_limit: episode length [s] (for the time fraction).
-        q_nr, w_nr_r, Vd, activity: the baseline reference shown to each UAV.
-
-    Returns:
-        :class:`ObsSources` for all n aircraft.
+        layout: the :class:`ObservationLayout` (its size is checked).
+        n: aircraft; U: UAVs per env; M: neighbours; dtype: observation dtype.
     """
-    inp, air = sim.sensors, sim.air
-    nb_rel, nb_mask = neighbours(inp.p_n, inp.v_n, sim.alive, n_envs, n_neighbours)
-    ks = sim.guidance.kstate  # read only: no public copy of the whole guidance state
-    return ObsSources(
-        x=sim.x,
-        v_n=inp.v_n,
-        vr_n=inp.vr_n,
-        Va=air.Va,
-        alpha=air.alpha,
-        beta=air.beta,
-        x_w_n=inp.x_w_n,
-        q_nw=sim.q_nw,
-        wind_n=sim.wind_n,
-        agl=sim.agl,
-        p_wp_n=sim.p_wp_n,
-        wp_index=ks.wp_index.copy(),
-        wp_count=ks.wp_count.copy(),
-        p_o_n=inp.p_o_n,
-        p_o_dot_n=inp.p_o_dot_n,
-        obstacle_id=inp.obstacle_id,
-        is_uav=inp.is_uav,
-        valid=inp.valid,
-        in_box=inp.in_box,
-        roof_D=inp.roof_D,
-        p_g_n=inp.p_g_n,
-        p_g_dot_n=inp.p_g_dot_n,
-        q_nr=q_nr,
-        w_nr_r=w_nr_r,
-        Vd=Vd,
-        activity=activity,
-        t_frac=np.repeat(sim.t / time_limit, sim.n // n_envs),
-        plan=plan,
-        delta=sim.delta,
-        nb_rel=nb_rel,
-        nb_mask=nb_mask,
-    )
 
+    def __init__(
+        self, layout: ObservationLayout, n: int, U: int, M: int, dtype: Any
+    ) -> None:
+        self.layout, self.n, self.U, self.M = layout, int(n), int(U), int(M)
+        self.dtype = np.dtype(dtype)
+        self.work = ObsWork.empty(self.n, self.M)
+        self._entry: Any = None
 
-def build_observations(
-    layout: ObservationLayout, src: ObsSources, dtype: type
-) -> NDArray:
-    """Flat observations (n, layout.size) from the sources, in ``dtype``."""
-    from uav_subsume_env.rotations import (
-        quat_conjugate,
-        quat_multiply,
-        quat_to_matrix,
-        quat_to_rotvec,
-    )
+    def invalidate(self) -> None:
+        """Look the entry point up again at the next call (after a reset)."""
+        self._entry = None
 
-    x = src.x
-    n = x.shape[0]
-    p = x[:, 0:3]
-    R = quat_to_matrix(x[:, 6:10])  # R_b^n
-    W = src.plan.shape[1]
-    prog = np.stack(
-        [
-            src.wp_index / max(W, 1),
-            (src.wp_index >= src.wp_count - 1).astype(np.float64),
-        ],
-        axis=1,
-    )
-    rel = np.concatenate(
-        [(src.p_o_n - p[:, None]) * S_REL, (src.p_o_dot_n - src.v_n[:, None]) * S_VEL],
-        axis=-1,
-    )
-    rel = np.where(src.valid[..., None], rel, 0.0)
-    flags = np.stack([src.valid, src.is_uav, src.in_box], axis=-1).astype(np.float64)
-    q_wr = quat_multiply(quat_conjugate(src.q_nw), src.q_nr)
-    onboard_state = np.concatenate(
-        [p * S_POS, x[:, 3:6] * S_VEL, x[:, 6:10], x[:, 10:13]], axis=1
-    )
-    ob = np.concatenate(
-        [
-            src.p_o_n * S_POS,
-            src.p_o_dot_n * S_VEL,
-            src.obstacle_id[..., None].astype(np.float64),
-            flags[..., 1:2],
-            flags[..., 0:1],
-            flags[..., 2:3],
-            src.roof_D[..., None] * S_POS,
-        ],
-        axis=-1,
-    )
-    parts = [
-        p * S_POS,
-        src.v_n * S_VEL,
-        src.Va[:, None] * S_VEL,
-        np.stack([src.alpha, src.beta], axis=1),
-        R[:, :, 0],
-        R[:, :, 1],
-        x[:, 10:13],
-        src.agl[:, None] * S_AGL,
-        (src.p_wp_n - p) * S_POS,
-        prog,
-        rel.reshape(n, -1),
-        flags.reshape(n, -1),
-        src.nb_rel.reshape(n, -1),
-        src.nb_mask.astype(np.float64),
-        src.wind_n * S_WIND,
-        quat_to_rotvec(q_wr),
-        src.w_nr_r,
-        src.Vd[:, None] * S_VEL,
-        src.activity.astype(np.float64),
-        src.t_frac[:, None],
-        onboard_state,
-        np.concatenate([src.vr_n * S_VEL, src.x_w_n], axis=1),
-        ob.reshape(n, -1),
-        np.concatenate([src.p_g_n * S_POS, src.p_g_dot_n * S_VEL], axis=1),
-        (src.plan * S_POS).reshape(n, -1),
-        src.delta,
-    ]
-    out = np.concatenate(parts, axis=1)
-    assert out.shape[1] == layout.size, (out.shape, layout.size)
-    return out.astype(dtype, copy=False)
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without the compiled entry point (looked up again after)."""
+        return {**self.__dict__, "_entry": None}
+
+    def __call__(self, inp: ObsInputs, dt: float, time_limit: float) -> NDArray:
+        """(n, D) observations in ``dtype``."""
+        out = np.empty((self.n, self.layout.size), self.dtype)
+        args = (inp, self.U, self.M, float(dt), float(time_limit), self.work, out)
+        if self._entry is None:
+            self._entry = entry_point(observations_k, args)
+        self._entry(*args)
+        return out
 
 
 # ------------------------------------------------------------------------- rewards
@@ -518,39 +548,21 @@ REWARD_TERMS: tuple[str, ...] = (
 )
 
 
-def reward_terms(
-    dist_before: FloatArray,
-    dist_after: FloatArray,
-    switched: BoolArray,
-    arrived: BoolArray,
-    crashed: BoolArray,
-    margin_seconds: FloatArray,
-    effort: FloatArray,
-) -> FloatArray:
-    """Unweighted reward terms (n, len(REWARD_TERMS)) for one agent step.
-
-    Args:
-        dist_before, dist_after: (n,) distance to the waypoint that was current at the
-            start of the step, before and after [m].
-        switched: (n,) an intermediate waypoint was switched this step.
-        arrived: (n,) the final waypoint was reached this step.
-        crashed: (n,) crashed this step.
-        margin_seconds: (n,) accumulated clearance violation [s].
-        effort: (n,) squared norm of the normalised action.
-    """
-    n = dist_before.shape[0]
-    return np.stack(
-        [
-            (dist_before - dist_after) / 100.0,
-            switched.astype(np.float64),
-            arrived.astype(np.float64),
-            crashed.astype(np.float64),
-            margin_seconds,
-            effort,
-            np.ones(n),
-        ],
-        axis=1,
-    )
+@kernel_inline
+def reward_terms_k(
+    d_before, d_after, switched, arrived, crashed, margin_s, effort, out
+):
+    """One aircraft's unweighted reward terms into ``out`` (len(REWARD_TERMS),):
+    progress ``(d_before - d_after) / 100`` (distances to the waypoint current at the
+    step start [m]), waypoint switched, arrived, crashed (0 / 1), the clearance
+    violation [s], the effort and 1 (alive)."""
+    out[0] = (d_before - d_after) / 100.0
+    out[1] = 1.0 if switched else 0.0
+    out[2] = 1.0 if arrived else 0.0
+    out[3] = 1.0 if crashed else 0.0
+    out[4] = margin_s
+    out[5] = effort
+    out[6] = 1.0
 
 
 def reward_weights(rewards) -> FloatArray:

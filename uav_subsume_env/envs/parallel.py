@@ -290,6 +290,14 @@ class UavSubsumeParallelEnv(EngineViews, ParallelEnv):
         adim = self.engine.action_dim
         A = np.zeros((U, adim))
         live = set(self.agents)
+        if actions.keys() == live:  # the usual case: one conversion for all
+            try:
+                arr = np.asarray(list(actions.values()), dtype=np.float64)
+            except (TypeError, ValueError):
+                arr = None  # the per-agent loop below names the bad one
+            if arr is not None and arr.shape == (len(actions), adim):
+                A[[self._index[a] for a in actions]] = arr
+                return A
         for agent, a in actions.items():
             i = self._check_agent(agent)
             if agent not in live:
@@ -334,27 +342,37 @@ class UavSubsumeParallelEnv(EngineViews, ParallelEnv):
         self._clipped_total += r.clipped
         ev = r.events
         t_now = float(self.sim.t[0])
-        wp_index = self.sim.wp_index
+        # whole columns to Python lists once (indexing numpy scalars per agent is
+        # what cost most here)
+        O = r.observations
+        rw, te, tr = r.rewards.tolist(), r.terminated.tolist(), r.truncated.tolist()
+        cr, ar = ev.crashed.tolist(), ev.arrived.tolist()
+        sw = ev.waypoint_switched.tolist()
+        kind = ev.collision_kind.tolist()
+        act, rt = r.activity.tolist(), r.reward_terms.tolist()
+        wp, cl = self.sim.wp_index.tolist(), r.clipped.tolist()
+        ct = self._clipped_total.tolist()
+        layers, names = self.layers, CRASH_NAMES
         obs, rewards, terms_d, truncs, infos = {}, {}, {}, {}, {}
         for a in self.agents:
             i = self._index[a]
-            obs[a] = r.observations[i]
-            rewards[a] = float(r.rewards[i])
-            terms_d[a] = bool(r.terminated[i])
-            truncs[a] = bool(r.truncated[i])
+            obs[a] = O[i]
+            rewards[a] = rw[i]
+            terms_d[a] = te[i]
+            truncs[a] = tr[i]
             infos[a] = {
                 "t": t_now,
                 "events": {
-                    "crashed": bool(ev.crashed[i]),
-                    "collision": CRASH_NAMES.get(int(ev.collision_kind[i]), "unknown"),
-                    "arrived": bool(ev.arrived[i]),
-                    "waypoint_switched": bool(ev.waypoint_switched[i]),
+                    "crashed": cr[i],
+                    "collision": names.get(kind[i], "unknown"),
+                    "arrived": ar[i],
+                    "waypoint_switched": sw[i],
                 },
-                "activity": dict(zip(self.layers, r.activity[i].tolist())),
-                "reward_terms": dict(zip(REWARD_TERMS, r.reward_terms[i].tolist())),
-                "wp_index": int(wp_index[i]),
-                "clipped": int(r.clipped[i]),
-                "clipped_total": int(self._clipped_total[i]),
+                "activity": dict(zip(layers, act[i])),
+                "reward_terms": dict(zip(REWARD_TERMS, rt[i])),
+                "wp_index": wp[i],
+                "clipped": cl[i],
+                "clipped_total": ct[i],
             }
         self.agents = [a for a in self.agents if not (terms_d[a] or truncs[a])]
         if self.render_mode == "human":
