@@ -349,6 +349,27 @@ def test_engine_pettingzoo_and_vector_env_fly_the_user_layer_alike():
     assert seen
 
 
+def test_a_layer_sees_its_own_env_among_many():
+    """A layer that reads its env's UAVs (``formation``: the leader's row of
+    ``p_u_n``, its own index ``uav``) flies env e among 10 envs (the driver takes
+    them in chunks of 8) exactly as env e alone."""
+    import uav_subsume_env.guidance.examples  # noqa: F401 - registers formation
+    from uav_subsume_env.envs.engine import Engine
+
+    def fly(seeds):
+        eng = Engine("formation", len(seeds))
+        eng.reset(seeds)
+        A = np.zeros((eng.n, 3))
+        for _ in range(40):
+            eng.step(A, reward=False, observe=False)
+        return eng.n_uavs, np.array(eng.sim.x)
+
+    U, big = fly(list(range(10)))
+    for e in (3, 9):  # rows not at the start of a chunk
+        _, one = fly([e])
+        np.testing.assert_array_equal(one, big[e * U : (e + 1) * U])
+
+
 def test_harness_engines_agree_and_figures_name_the_layer(tmp_path):
     from uav_subsume_env.evaluation.figures import plot_activity
     from uav_subsume_env.evaluation.harness import evaluate

@@ -57,8 +57,8 @@ def signatures(sim: Any) -> list[tuple[Any, tuple]]:
     i, sl = 0, slice(0, 2)  # two rows: x[sl, 0:3] is strided, as in the driver
     calls = [
         (guidance_step_k, (
-            g.params, g.codes, g.slots, sens, i, i, dt, g.kstate, st.zero_res,
-            g.user, st.Vd_base, gout,
+            g.params, g.codes, g.slots, sens, i, i, cp.n_uavs, dt, g.kstate,
+            st.zero_res, g.user, st.Vd_base, gout,
         )),
         (governor_step_k, (
             gv.params, gv.kstate, i, i, dt, sens.Va, sens.x_w_n, gout.q_nd,

@@ -579,7 +579,7 @@ def _run_envs(
                 # the shadow describes the baseline: no residuals, its own speed
                 base = mode == _MODE_GUIDANCE
                 guidance_step_k(
-                    gp, codes, slots, sens, i0, i1, dt, gks,
+                    gp, codes, slots, sens, i0, i1, U, dt, gks,
                     residuals if base else st.zero_res, ul,
                     Vd if base else st.Vd_base, gout,
                 )  # fmt: skip

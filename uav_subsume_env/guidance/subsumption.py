@@ -593,8 +593,8 @@ def _warned_above_k(gp, codes, l, sens, i):
 
 
 @kernel_inline
-def _user_layer_k(gp, codes, l, ul, j, sens, i, i0, i1, dt, gs, q_na, w_na, q_l, w_l):
-    """Registered layer slot j (layer l) of aircraft i (rows i0..i1 are its env):
+def _user_layer_k(gp, codes, l, ul, j, sens, i, e0, e1, dt, gs, q_na, w_na, q_l, w_l):
+    """Registered layer slot j (layer l) of aircraft i (rows e0..e1 are its env):
     its :class:`~uav_subsume_env.guidance.layers.LayerView`, its function through the
     slot's function pointer, then the activity a clipped to [0, 1] (non-finite: 0)
     and the rotation and rate scaled to the fraction a (``exp(a log q)``, a w); a
@@ -605,10 +605,10 @@ def _user_layer_k(gp, codes, l, ul, j, sens, i, i0, i1, dt, gs, q_na, w_na, q_l,
     work = gs.work
     nq = 0.0
     view = LayerView(
-        gs.user_t[i], dt, i - i0, sens.p_n[i], sens.v_n[i], sens.Va[i],
+        gs.user_t[i], dt, i - e0, sens.p_n[i], sens.v_n[i], sens.Va[i],
         sens.wind_n[i], q_na, w_na, gs.waypoints_n[i, gs.wp_index[i]], gs.wp_index[i],
         sens.p_g_n[i], sens.p_o_n[i], sens.p_o_dot_n[i], sens.valid[i],
-        sens.is_uav[i], sens.p_n[i0:i1], sens.v_n[i0:i1], gs.arrived[i0:i1],
+        sens.is_uav[i], sens.p_n[e0:e1], sens.v_n[e0:e1], gs.arrived[e0:e1],
     )  # fmt: skip
     a = call_layer_k(ul, j, view, ul.params[j], gs.user_state[i, j], q_l, w_l)
     ok = math.isfinite(a) and a > 0.0
@@ -644,7 +644,7 @@ def _user_layer_k(gp, codes, l, ul, j, sens, i, i0, i1, dt, gs, q_na, w_na, q_l,
 
 
 @kernel
-def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, ul, out):
+def compose_k(gp, codes, slots, sens, i0, i1, U, dt, gs, residuals, ul, out):
     """Evaluate the layers of each aircraft i0 <= i < i1 in order and compose them
     (eqs. 18-19), one aircraft at a time.
 
@@ -653,6 +653,8 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, ul, out):
         codes, slots: (L,) int64 layer codes and slots (:func:`layer_codes`).
         sens: :class:`Sensors`.
         i0, i1: the aircraft (rows of every n-first array).
+        U: aircraft per env: rows ``i0 + k U`` to ``i0 + (k + 1) U`` are one env (the
+            UAVs a registered layer sees in its :class:`LayerView`).
         dt: step [s].
         gs: :class:`GuidanceKernelState` (waypoint index, latches, layer filters
             updated; q_prev and the rate filter untouched).
@@ -664,6 +666,7 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, ul, out):
             w_layers, q_frames, w_frames at rows i.
     """
     for i in range(i0, i1):
+        e0 = i0 + (i - i0) // U * U  # the first row of aircraft i's env
         residuals_i = residuals[i]
         work = gs.work
         q_n, w_n = work.q[i, 3], work.v[i, 8]
@@ -756,7 +759,7 @@ def compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, ul, out):
                 )
             elif code == LAYER_USER:
                 active = _user_layer_k(
-                    gp, codes, l, ul, slots[l], sens, i, i0, i1, dt, gs, q_na, w_na,
+                    gp, codes, l, ul, slots[l], sens, i, e0, e0 + U, dt, gs, q_na, w_na,
                     q_l, w_l,
                 )  # fmt: skip
             else:  # a code without a layer: inactive
@@ -819,7 +822,7 @@ def _waypoint_out(gs, i, out):
 
 @kernel
 def guidance_step_k(
-    gp, codes, slots, sens, i0, i1, dt, gs, residuals, ul, Vd_rows, out
+    gp, codes, slots, sens, i0, i1, U, dt, gs, residuals, ul, Vd_rows, out
 ):
     """One guidance step of each aircraft i0 <= i < i1: everything
     :class:`SubsumptionGuidance` does.
@@ -835,7 +838,7 @@ def guidance_step_k(
     Args: as :func:`compose_k`, plus ``Vd_rows`` (n,) the desired airspeeds [m/s].
     Writes every field of ``out`` at rows i.
     """
-    compose_k(gp, codes, slots, sens, i0, i1, dt, gs, residuals, ul, out)
+    compose_k(gp, codes, slots, sens, i0, i1, U, dt, gs, residuals, ul, out)
     for i in range(i0, i1):
         Vd_i = Vd_rows[i]
         q_nd = out.q_nd[i]
@@ -878,14 +881,14 @@ def guidance_waypoint_k(gs, i0, i1, p_n_rows, out):
 
 @kernel
 def _compose_loop(gp, codes, slots, sens, dt, gs, residuals, ul, out):
-    compose_k(gp, codes, slots, sens, 0, sens.p_n.shape[0], dt, gs, residuals, ul, out)
+    n = sens.p_n.shape[0]  # one group: every aircraft sees all the others
+    compose_k(gp, codes, slots, sens, 0, n, n, dt, gs, residuals, ul, out)
 
 
 @kernel
 def _guidance_loop(gp, codes, slots, sens, dt, gs, residuals, ul, Vd, out):
-    guidance_step_k(
-        gp, codes, slots, sens, 0, sens.p_n.shape[0], dt, gs, residuals, ul, Vd, out
-    )
+    n = sens.p_n.shape[0]  # one group: every aircraft sees all the others
+    guidance_step_k(gp, codes, slots, sens, 0, n, n, dt, gs, residuals, ul, Vd, out)
 
 
 # ------------------------------------------------------------------ batched wrappers
