@@ -37,9 +37,13 @@ def _X0(E: int) -> np.ndarray:
     return np.broadcast_to(x0, (E, 7, 13))
 
 
-def make(E: int, layers: tuple[str, ...] | None = None) -> Simulator:
-    """E paper envs; ``layers``: the guidance layers (default the default list)."""
-    cfg = SimConfig() if layers is None else SimConfig(layers=layers)
+def make(
+    E: int, layers: tuple[str, ...] | None = None, guidance_every: int = 1
+) -> Simulator:
+    """E paper envs; ``layers``: the guidance layers (default the default list);
+    ``guidance_every``: substeps per guidance step (``SimConfig.guidance_every``)."""
+    kw = {} if layers is None else {"layers": layers}
+    cfg = SimConfig(guidance_every=guidance_every, **kw)
     sim = Simulator(paper_layout(), E, 7, cfg)
     sim.reset(_X0(E), PAPER_WAYPOINTS, list(range(E)))
     return sim
@@ -51,13 +55,14 @@ def bench(
     warm: int = 2000,
     window: int = 4000,
     layers: tuple[str, ...] | None = None,
+    guidance_every: int = 1,
 ) -> float:
     """Aircraft-seconds of live flight per wall-second, timed over substeps
     ``warm .. warm + window`` (20 s to 60 s of flight: the UAVs among the buildings,
     none arrived yet), with fresh episodes until ``seconds`` of wall time are timed.
     Only aircraft alive at the start of a call count."""
     flown, wall = 0.0, 0.0
-    sim = make(E, layers)
+    sim = make(E, layers, guidance_every)
     while wall < seconds:
         sim.reset(_X0(E), PAPER_WAYPOINTS, list(range(E)))
         sim.run(warm)
@@ -99,15 +104,24 @@ def main() -> None:
     ap.add_argument("--envs", default="1,64,1024")
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--modes", action="store_true", help="cost per control path")
+    ap.add_argument(
+        "--guidance-every",
+        default="1",
+        help="substeps per guidance step, comma-separated (1: 100 Hz, PHYSICS §7.2; "
+        "5: 20 Hz)",
+    )
     a = ap.parse_args()
     if a.modes:
         for name, us in modes().items():
             print(f"{name:<9} {us:5.2f} us per aircraft-substep")
         return
     print(f"threads: {n_threads()}")
-    print(f"{'E':>5} {'aircraft':>8} {'aircraft-s/s':>13}")
+    print(f"{'E':>5} {'aircraft':>8} {'guidance':>9} {'aircraft-s/s':>13}")
     for E in (int(e) for e in a.envs.split(",")):
-        print(f"{E:>5} {E * 7:>8} {bench(E, a.seconds):>13,.0f}", flush=True)
+        for G in (int(g) for g in a.guidance_every.split(",")):
+            hz = f"{1 / (G * SimConfig().dt):g} Hz"
+            r = bench(E, a.seconds, guidance_every=G)
+            print(f"{E:>5} {E * 7:>8} {hz:>9} {r:>13,.0f}", flush=True)
 
 
 if __name__ == "__main__":

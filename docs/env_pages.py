@@ -533,7 +533,8 @@ def _header(info: EnvInfo) -> list[str]:
             "Episode",
             f"{_fmt(sc.time_limit)} s = {sc.steps_limit} agent steps of "
             f"{_fmt(sc.agent_dt)} s ({sc.substeps} physics substeps of "
-            f"{_fmt(sc.physics_dt)} s each)",
+            f"{_fmt(sc.physics_dt)} s each); guidance every "
+            f"{_fmt(sc.guidance_every * sc.physics_dt)} s",
         ),
         ("Render modes", "`rgb_array` (top view), `human`"),
     ]

@@ -21,6 +21,13 @@ result. Each substep per aircraft (ARCHITECTURE.md "One env step, as data")::
     wind      wind_n <- dryden_step(dt, h_agl, Va_smooth)              for the next one
     sensors   of the new state: air data, ground, building and UAV candidates
 
+With ``SimConfig.guidance_every = G > 1`` the guidance runs only at the substeps of
+an env whose count since its reset is a multiple of G (with a step of G dt) and its
+output is held in between, and the building and UAV candidates are found only after
+the substep before such a one; air data, the ground below, the governor, the
+autopilot, the physics, the wind and the events run every substep. G = 1 (the
+default) is PHYSICS.md §7.2's guidance at the physics rate.
+
 Every equation lives in the module that owns it, as a per-aircraft kernel
 (``rotations``, ``dynamics``, ``world``, ``guidance``); this module only wires them.
 So the read-only views after a substep (``air``, ``agl``, ``obstacle``, ...) describe
@@ -181,6 +188,8 @@ class SimConfig:
             aircraft's altitude minus this [m] (PHYSICS §6.4).
         wind_va_tau: time constant of the airspeed low-pass fed to the turbulence [s].
         uav_collisions: test UAV-UAV collisions (off: ground and buildings only).
+        guidance_every: substeps per guidance step (and per search for building and
+            UAV candidates); 1: every substep (PHYSICS §7.2, 100 Hz at dt = 0.01 s).
     """
 
     airframe: Airframe = AEROSONDE_50
@@ -196,6 +205,7 @@ class SimConfig:
     roof_margin: float = 10.0
     wind_va_tau: float = 2.0
     uav_collisions: bool = True
+    guidance_every: int = 1
 
     def __post_init__(self) -> None:
         if not isinstance(self.airframe, Airframe):
@@ -222,9 +232,9 @@ class SimConfig:
                 )
         if self.dt > 0.1:
             raise ValueError(f"SimConfig.dt = {self.dt} s is too large (<= 0.1 s)")
-        for name in ("detect_k", "uav_k"):
+        for name in ("detect_k", "uav_k", "guidance_every"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, np.integer)) and v >= 1):
+            if isinstance(v, bool) or not (isinstance(v, (int, np.integer)) and v >= 1):
                 raise ValueError(f"SimConfig.{name} must be an integer >= 1, got {v!r}")
         if not (math.isfinite(self.roof_margin) and self.roof_margin >= 0):
             raise ValueError("SimConfig.roof_margin must be >= 0")
@@ -323,6 +333,7 @@ class CoreParams(NamedTuple):
     w_max: float  # envelope: |w_nb_b| [rad/s]
     box_ground: bool  # detection box along the ground velocity (else x_w)
     roof_ground: bool  # the roof under an aircraft is its ground (building_climb)
+    g_every: int  # substeps per guidance step and candidate search
 
 
 class CoreState(NamedTuple):
@@ -417,15 +428,16 @@ def _sensors(n: int, Kp: int) -> Sensors:
 
 
 @kernel
-def _sense_envs(e_start, e_stop, cp, m, box, gks, st, sens):
+def _sense_envs(e_start, e_stop, cp, m, box, gks, st, sens, search=True):
     """Sensors of the aircraft of envs [e_start, e_stop) at their current state (see
-    the module docstring)."""
+    the module docstring); search False: air data and the ground only, the building
+    and UAV candidates held from the last search."""
     for e in range(e_start, e_stop):
-        _sense_env(cp, m, box, gks, st, sens, e)
+        _sense_env(cp, m, box, gks, st, sens, e, search)
 
 
 @kernel_inline
-def _sense_env(cp, m, box, gks, st, sens, e):
+def _sense_env(cp, m, box, gks, st, sens, e, search):
     """Sensors of env e's aircraft (inlined into :func:`_sense_envs`: one compiled
     copy, not one per caller)."""
     U, Kd = cp.n_uavs, cp.detect_k
@@ -454,6 +466,11 @@ def _sense_env(cp, m, box, gks, st, sens, e):
             if top > -sens.p_g_n[i, 2]:
                 sens.p_g_n[i, 2] = -top
                 sens.p_g_dot_n[i, 2] = 0.0
+    if not search:
+        return
+    for u in range(U):  # empty slots, then the candidates found
+        i = e0 + u
+        p_n = sens.p_n[i]
         for s in range(Kp):
             for k in range(3):
                 sens.p_o_n[i, s, k] = p_n[k]
@@ -578,11 +595,19 @@ def _run_envs(
             if mode == _MODE_GUIDANCE or shadow:
                 # the shadow describes the baseline: no residuals, its own speed
                 base = mode == _MODE_GUIDANCE
-                guidance_step_k(
-                    gp, codes, slots, sens, i0, i1, U, dt, gks,
-                    residuals if base else st.zero_res, ul,
-                    Vd if base else st.Vd_base, gout,
-                )  # fmt: skip
+                G = cp.g_every
+                a = -1  # each run of envs due a guidance step [a, e): one call
+                for e in range(c0, c1 + 1):
+                    due = e < c1 and st.steps[e] % G == 0
+                    if due and a < 0:
+                        a = e
+                    elif not due and a >= 0:
+                        guidance_step_k(
+                            gp, codes, slots, sens, a * U, e * U, U, G * dt, gks,
+                            residuals if base else st.zero_res, ul,
+                            Vd if base else st.Vd_base, gout,
+                        )  # fmt: skip
+                        a = -1
                 governor_step_k(
                     gvp, govks, i0, i1, dt, sens.Va, sens.x_w_n, gout.q_nd, gout.w_nd_d,
                     gout.w_nd_d_dot, ref,
@@ -676,7 +701,8 @@ def _run_envs(
                         dryden_advance_k(wst, i, noise[i, pos[i]])
                         pos[i] += 1
                     dryden_wind_out_k(dp, wst, i, st.wind_n[i])
-                _sense_envs(e, e + 1, cp, m, box, gks, st, sens)
+                search = st.steps[e] % cp.g_every == 0  # a guidance step next
+                _sense_envs(e, e + 1, cp, m, box, gks, st, sens, search)
                 for u in range(U):
                     i = e0 + u
                     st.acc_crashed[i] = st.acc_crashed[i] or st.crashed_now[i]
@@ -794,6 +820,7 @@ class Simulator:
             w_max=ENVELOPE_W_MAX,
             box_ground=bool(self.guidance.params.box_ground),
             roof_ground=bool(self.guidance.params.building_climb),
+            g_every=int(cfg.guidance_every),
         )
         self._af = cfg.airframe.params
         R = self.n_residual_slots

@@ -227,6 +227,12 @@ class Scenario:
         time_limit: episode length (truncation) [s].
         physics_dt: physics substep [s] (100 Hz).
         agent_dt: agent step [s] (10 Hz); a multiple of ``physics_dt``.
+        guidance_dt: guidance step [s]: the sensing for the guidance (detection
+            box, UAV detection) and every guidance layer run every ``guidance_dt``
+            and their output is held in between, while the governor, the autopilot
+            and the physics run every ``physics_dt``; a whole multiple of
+            ``physics_dt`` that divides ``agent_dt``. ``None`` (the default):
+            ``physics_dt``, guidance at 100 Hz as PHYSICS.md §7.2 proposes.
         start_jitter: (position [m], altitude [m], heading [rad]) half-widths of
             uniform start perturbations, drawn per UAV at each reset.
         action_mode: ``"residual"``, ``"guidance"`` or ``"surfaces"``.
@@ -275,6 +281,7 @@ class Scenario:
     time_limit: float = 200.0  # [s]
     physics_dt: float = 0.01  # [s]
     agent_dt: float = 0.1  # [s]
+    guidance_dt: float | None = None  # [s]; None: physics_dt
     start_jitter: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m, m, rad]
     action_mode: str = "residual"
     layers: tuple[str, ...] | None = None
@@ -407,6 +414,29 @@ class Scenario:
                 f"Scenario.agent_dt ({self.agent_dt} s) must be a whole multiple of "
                 f"physics_dt ({self.physics_dt} s)"
             )
+        if self.guidance_dt is not None:
+            g = self.guidance_dt
+            if isinstance(g, bool) or not (
+                isinstance(g, int | float) and math.isfinite(g) and g > 0
+            ):
+                raise ValueError(
+                    f"Scenario.guidance_dt must be None or a finite number > 0 [s], "
+                    f"got {g!r}"
+                )
+            s(self, "guidance_dt", float(g))
+            every = g / self.physics_dt
+            per_agent = self.agent_dt / g
+            if (
+                abs(every - round(every)) > 1e-9
+                or round(every) < 1
+                or abs(per_agent - round(per_agent)) > 1e-9
+                or round(per_agent) < 1
+            ):
+                raise ValueError(
+                    f"Scenario.guidance_dt ({g} s) must be a whole multiple of "
+                    f"physics_dt ({self.physics_dt} s) that divides agent_dt "
+                    f"({self.agent_dt} s)"
+                )
         if self.action_mode not in ACTION_MODES:
             raise ValueError(
                 f"Scenario.action_mode {self.action_mode!r} is unknown; allowed: "
@@ -454,6 +484,13 @@ class Scenario:
     def substeps(self) -> int:
         """Physics substeps per agent step."""
         return int(round(self.agent_dt / self.physics_dt))
+
+    @property
+    def guidance_every(self) -> int:
+        """Physics substeps per guidance step (1 with ``guidance_dt=None``)."""
+        if self.guidance_dt is None:
+            return 1
+        return int(round(self.guidance_dt / self.physics_dt))
 
     @property
     def steps_limit(self) -> int:
@@ -543,6 +580,7 @@ class Scenario:
             dryden=self.dryden,
             mean_wind_n=self.mean_wind_n,
             dt=self.physics_dt,
+            guidance_every=self.guidance_every,
             r_uav_collision=self.r_uav_collision,
             detect_k=self.detect_k,
             uav_k=self.uav_k,
