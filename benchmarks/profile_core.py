@@ -1,7 +1,7 @@
 """Per-kernel profile of the compiled closed loop with Linux ``perf``.
 
     NUMBA_CACHE_DIR=$(mktemp -d) python benchmarks/profile_core.py \\
-        [--envs 1] [--seconds 8]
+        [--envs 1] [--seconds 8] [--guidance-every 1]
 
 The paper closed loop of ``bench_core.py`` is compiled in this process (hence the
 fresh ``NUMBA_CACHE_DIR``: a kernel loaded from Numba's cache keeps no LLVM module to
@@ -69,12 +69,16 @@ def main() -> None:
     ap.add_argument("--envs", type=int, default=1)
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--top", type=int, default=25)
+    ap.add_argument(
+        "--guidance-every", type=int, default=1, help="substeps per guidance step"
+    )
     a = ap.parse_args()
     if shutil.which("perf") is None:
         sys.exit("perf is not on the PATH")
     from bench_core import bench
 
-    bench(a.envs, 1.0)  # compile and warm up
+    G = a.guidance_every
+    bench(a.envs, 1.0, guidance_every=G)  # compile and warm up
     data = os.path.join(tempfile.mkdtemp(), "perf.data")
     rec = subprocess.Popen(
         ["perf", "record", "-F", "1999", "-p", str(os.getpid()), "-o", data],
@@ -82,7 +86,7 @@ def main() -> None:
         stderr=subprocess.DEVNULL,
     )
     try:
-        rate = bench(a.envs, a.seconds)
+        rate = bench(a.envs, a.seconds, guidance_every=G)
     finally:
         rec.send_signal(signal.SIGINT)
         rec.wait()
