@@ -10,31 +10,15 @@ import math
 import numpy as np
 import pytest
 
-from uav_subsume_env.dynamics import fixedwing as fw
-from uav_subsume_env.envs.core import SimConfig, Simulator
+from uav_subsume_env.envs.core import SimConfig
 from uav_subsume_env.envs.engine import Engine
 from uav_subsume_env.envs.scenario import make_scenario
-from uav_subsume_env.world.layouts import (
-    PAPER_START_HEADING,
-    PAPER_STARTS,
-    PAPER_WAYPOINTS,
-    paper_layout,
-)
 
 
-def _x0(E: int) -> np.ndarray:
-    cfg = SimConfig()
-    x0 = fw.trim_state(
-        cfg.airframe, 50.0, PAPER_STARTS, np.full(7, PAPER_START_HEADING),
-        wind_n=np.asarray(cfg.mean_wind_n),
-    )  # fmt: skip
-    return np.broadcast_to(x0, (E, 7, 13))
-
-
-def _sim(E: int, G: int, seeds) -> Simulator:
-    sim = Simulator(paper_layout(), E, 7, SimConfig(guidance_every=G))
-    sim.reset(_x0(E), PAPER_WAYPOINTS, list(seeds))
-    return sim
+def _engine(E: int, seeds, guidance_dt: float = 0.05) -> Engine:
+    eng = Engine("paper", E, guidance_dt=guidance_dt)
+    eng.reset(list(seeds))
+    return eng
 
 
 def _fly(n_steps: int, **kw) -> np.ndarray:
@@ -54,7 +38,7 @@ def test_guidance_dt_of_the_physics_step_is_the_default_bit_for_bit():
 def test_guidance_output_is_held_between_guidance_steps():
     """G = 5: q_nd and the airspeed command change only at substeps 0, 5, 10, ...;
     the reference the governor makes of them changes every substep."""
-    sim = _sim(1, 5, [0])
+    sim = _engine(1, [0]).sim
     sim.run(300)  # among the buildings
     q, ref = [], []
 
@@ -74,17 +58,17 @@ def test_each_env_keeps_its_own_guidance_phase_in_a_chunk():
     """Env 4 reset 3 substeps after the others (so its guidance steps fall on other
     substeps than its chunk's): it flies as a fresh env alone, and env 1 as env 1
     alone."""
-    G, big = 5, _sim(10, 5, range(10))
-    big.run(3)
+    big = _engine(10, range(10))
+    big.sim.run(3)
     mask = np.zeros(10, bool)
     mask[4] = True
-    big.reset(_x0(10), PAPER_WAYPOINTS, [4], env_mask=mask)
-    big.run(40)
-    four, one = _sim(1, G, [4]), _sim(1, G, [1])
-    four.run(40)
-    one.run(43)
-    np.testing.assert_array_equal(four.x, big.x[4 * 7 : 5 * 7])
-    np.testing.assert_array_equal(one.x, big.x[1 * 7 : 2 * 7])
+    big.reset([4] * 10, env_mask=mask)
+    big.sim.run(40)
+    four, one = _engine(1, [4]), _engine(1, [1])
+    four.sim.run(40)
+    one.sim.run(43)
+    np.testing.assert_array_equal(four.sim.x, big.sim.x[4 * 7 : 5 * 7])
+    np.testing.assert_array_equal(one.sim.x, big.sim.x[1 * 7 : 2 * 7])
 
 
 def test_paper_run_at_20_hz_guidance_keeps_the_team_safe():
