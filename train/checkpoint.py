@@ -68,6 +68,33 @@ class NotResumable(ValueError):
     """A run folder ``--resume`` cannot continue (the message is one line)."""
 
 
+def start_run_dir(run_dir: Path, config: dict[str, Any], backend: str) -> None:
+    """Make ``run_dir`` for a fresh run: write its ``config.json`` (``config`` with
+    the ``backend``, which :func:`read_run` reads back) and remove the result and
+    the checkpoint manifest a run before may have left there (the old result would
+    mark the new run complete, the old manifest would resume the old run)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(
+        run_dir / "config.json", json.dumps(dict(config, backend=backend), indent=2)
+    )
+    (run_dir / "result.json").unlink(missing_ok=True)
+    (run_dir / "checkpoints" / MANIFEST).unlink(missing_ok=True)
+
+
+def _read_object(path: Path, run_dir: str | Path, what: str) -> dict[str, Any]:
+    """The JSON object in ``path``, or a one-line :class:`NotResumable` naming
+    ``what`` is missing or unreadable."""
+    if not path.is_file():
+        raise NotResumable(f"{run_dir} holds no resumable run (no {what})")
+    try:
+        doc = json.loads(path.read_text())
+    except ValueError as e:
+        raise NotResumable(f"{path}: unreadable {what} ({e})") from None
+    if not isinstance(doc, dict):
+        raise NotResumable(f"{path}: unreadable {what} (not an object)")
+    return doc
+
+
 def read_run(run_dir: str | Path) -> tuple[dict[str, Any], str]:
     """The run config and backend recorded in ``run_dir/config.json``.
 
@@ -76,15 +103,7 @@ def read_run(run_dir: str | Path) -> tuple[dict[str, Any], str]:
             backend without resume (benchmarl).
     """
     run_dir = Path(run_dir)
-    path = run_dir / "config.json"
-    if not path.is_file():
-        raise NotResumable(f"{run_dir} holds no resumable run (no run config)")
-    try:
-        cfg = json.loads(path.read_text())
-    except ValueError as e:
-        raise NotResumable(f"{path}: unreadable run config ({e})") from None
-    if not isinstance(cfg, dict):
-        raise NotResumable(f"{path}: unreadable run config (not an object)")
+    cfg = _read_object(run_dir / "config.json", run_dir, "run config")
     backend = cfg.pop("backend", "sb3")
     if backend not in ("sb3", "rllib"):
         raise NotResumable(
@@ -102,11 +121,8 @@ def read_manifest(run_dir: str | Path, fmt: str) -> dict[str, Any]:
     path = Path(run_dir) / "checkpoints" / MANIFEST
     if not path.is_file():
         raise NotResumable(f"{run_dir} holds no resumable run (no checkpoint)")
-    try:
-        man = json.loads(path.read_text())
-    except ValueError as e:
-        raise NotResumable(f"{path}: unreadable checkpoint manifest ({e})") from None
-    if not isinstance(man, dict) or man.get("format") != fmt:
+    man = _read_object(path, run_dir, "checkpoint manifest")
+    if man.get("format") != fmt:
         raise NotResumable(f"{path}: not a {fmt} manifest")
     return man
 

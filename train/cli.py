@@ -244,20 +244,15 @@ def train(
         save_sb3_checkpoint,
         segment_seeds,
         set_rng_state,
+        start_run_dir,
     )
 
     _check_sb3(cfg)
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    if not resume:
-        atomic_write_text(
-            run_dir / "config.json",
-            json.dumps(dict(cfg.to_dict(), backend="sb3"), indent=2),
-        )
-        # a fresh run in a used folder: the old result would mark it complete,
-        # the old manifest would resume the old run
-        (run_dir / "result.json").unlink(missing_ok=True)
-        (run_dir / "checkpoints" / "latest.json").unlink(missing_ok=True)
+    if resume:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    else:
+        start_run_dir(run_dir, cfg.to_dict(), "sb3")
     if cfg.torch_threads:
         import torch
 

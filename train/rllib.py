@@ -52,6 +52,7 @@ from .checkpoint import (
     RLLIB_FORMAT,
     NotResumable,
     read_manifest,
+    start_run_dir,
     write_manifest,
 )
 from .config import TrainConfig
@@ -297,16 +298,10 @@ def train_rllib(
     layers = tuple(probe.layers)
     probe.close()
     ray = import_ray()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    if not resume:
-        atomic_write_text(
-            run_dir / "config.json",
-            json.dumps(dict(cfg.to_dict(), backend="rllib"), indent=2),
-        )
-        # a fresh run in a used folder: the old result would mark it complete,
-        # the old manifest would resume the old run
-        (run_dir / "result.json").unlink(missing_ok=True)
-        (run_dir / "checkpoints" / "latest.json").unlink(missing_ok=True)
+    if resume:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    else:
+        start_run_dir(run_dir, cfg.to_dict(), "rllib")
     if cfg.torch_threads:
         import torch
 

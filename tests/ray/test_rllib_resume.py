@@ -18,44 +18,15 @@ import pytest
 pytest.importorskip("ray")
 pytest.importorskip("ray.rllib")
 
+from helpers_rllib import tiny_config  # noqa: E402
+
 from train.cli import main as train_main  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 
-#: tests/ray/test_rllib_training.py's tiny run (one env runner) for three iterations,
-#: a checkpoint after each.
-TINY = """
-name = "tiny_rllib_resume"
-algo = "ppo"
-seed = 3
-total_timesteps = 360             # three iterations of 120 agent steps
-device = "cpu"
-torch_threads = 1
-
-[env]
-scenario = "trap"
-n_envs = 1
-layers = ["waypoint", "residual", "collision", "ground", "wind"]
-
-[env.overrides]
-time_limit = 3.0
-
-[algo_kwargs]
-train_batch_size_per_learner = 120
-minibatch_size = 60
-num_epochs = 1
-lr = 1e-3
-
-[algo_kwargs.env_runners]
-num_env_runners = 1
-rollout_fragment_length = "auto"
-
-[algo_kwargs.model_config]
-fcnet_hiddens = [16, 16]
-
-[checkpoint]
-every = 120
-"""
+#: the tiny run of helpers_rllib with one env runner, for three iterations
+#: of 120 agent steps, a checkpoint after each.
+TINY = tiny_config("tiny_rllib_resume", 360, 1, "\n[checkpoint]\nevery = 120\n")
 
 
 def _manifest(run: Path) -> dict | None:

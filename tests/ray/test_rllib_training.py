@@ -11,6 +11,8 @@ import pytest
 pytest.importorskip("ray")
 pytest.importorskip("ray.rllib")
 
+from helpers_rllib import tiny_config  # noqa: E402
+
 from train.cli import main as train_main  # noqa: E402
 from train.config import config_from_dict  # noqa: E402
 from train.rllib import build_algorithm_config  # noqa: E402
@@ -25,39 +27,8 @@ from uav_subsume_env.evaluation import evaluate, load_policy  # noqa: E402
 LAYERS = ["waypoint", "residual", "collision", "ground", "wind"]
 DEFAULT_RESIDUAL = ["waypoint", "residual", "collision", "uav", "ground", "wind"]
 
-TINY = """
-name = "tiny_rllib"
-algo = "ppo"
-seed = 3
-total_timesteps = 1               # one iteration
-device = "cpu"
-torch_threads = 1
-
-[env]
-scenario = "trap"
-n_envs = 1
-layers = ["waypoint", "residual", "collision", "ground", "wind"]
-
-[env.overrides]
-time_limit = 3.0
-
-[algo_kwargs]
-train_batch_size_per_learner = 120
-minibatch_size = 60
-num_epochs = 1
-lr = 1e-3
-
-[algo_kwargs.env_runners]
-num_env_runners = 2
-rollout_fragment_length = "auto"
-
-[algo_kwargs.model_config]
-fcnet_hiddens = [16, 16]
-
-[eval]
-final_episodes = 1
-workers = 1
-"""
+#: one iteration, two env runners, a one-episode final evaluation
+TINY = tiny_config("tiny_rllib", 1, 2, "\n[eval]\nfinal_episodes = 1\nworkers = 1\n")
 
 
 class _StubParallel:
