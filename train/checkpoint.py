@@ -135,8 +135,9 @@ def write_manifest(run_dir: str | Path, manifest: dict[str, Any]) -> Path:
 
 
 #: Temporary names a killed writer can leave: ``_atomic``'s ``.<stem>.<pid>.<hex>.tmp
-#: <suffix>`` files and this package's ``.<name>.<pid>.<ns>.tmp|old`` folders.
-_LEFTOVER = re.compile(r"^\..+\.\d+\.([0-9a-f]{8}\.tmp(\..*)?|\d+\.(tmp|old))$")
+#: <suffix>`` files and ``.tmp`` / ``.old`` folders (:func:`~uav_subsume_env._atomic.
+#: atomic_folder`).
+_LEFTOVER = re.compile(r"^\..+\.\d+\.[0-9a-f]{8}\.(tmp|old)(\..*)?$")
 
 
 def remove_leftovers(run_dir: str | Path) -> list[Path]:

@@ -36,8 +36,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -45,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from uav_subsume_env._atomic import atomic_write_text
+from uav_subsume_env._atomic import atomic_folder, atomic_write_text
 
 from .checkpoint import (
     MANIFEST,
@@ -187,17 +185,9 @@ def save_checkpoint(algo: Any, path: Path, sidecar: dict) -> Path:
 
     path = Path(path).resolve()
     path.parent.mkdir(parents=True, exist_ok=True)
-    token = f"{os.getpid()}.{time.time_ns()}"
-    tmp = path.with_name(f".{path.name}.{token}.tmp")
-    algo.save_to_path(str(tmp))
-    atomic_write_text(tmp / SIDECAR, json.dumps(sidecar, indent=2) + "\n")
-    old = None
-    if path.exists():
-        old = path.with_name(f".{path.name}.{token}.old")
-        os.replace(path, old)
-    os.replace(tmp, path)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    with atomic_folder(path) as tmp:
+        algo.save_to_path(str(tmp))
+        atomic_write_text(tmp / SIDECAR, json.dumps(sidecar, indent=2) + "\n")
     return path
 
 

@@ -8,7 +8,8 @@ at any moment leaves the old file or the new one, never part of one. The tempora
 name keeps the target's suffix (``.summary.<token>.tmp.json``) so that writers that
 pick a format from it (matplotlib, ``numpy.savez``) behave as for the target; a kill
 between the write and the rename can leave such a hidden file behind, never a
-damaged target.
+damaged target. :func:`atomic_folder` does the same for a folder (an RLlib
+checkpoint): written under a temporary name, then renamed over the old one.
 """
 
 from __future__ import annotations
@@ -16,15 +17,17 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["atomic_folder", "atomic_path", "atomic_write_bytes", "atomic_write_text"]
 
 
-def _temp_name(path: Path) -> Path:
+def _temp_name(path: Path, kind: str = "tmp") -> Path:
+    """``.<stem>.<pid>.<hex>.<kind><suffix>`` beside ``path``."""
     token = f"{os.getpid()}.{secrets.token_hex(4)}"
-    return path.with_name(f".{path.stem}.{token}.tmp{path.suffix}")
+    return path.with_name(f".{path.stem}.{token}.{kind}{path.suffix}")
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -67,6 +70,35 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+    _fsync_dir(target.parent)
+
+
+@contextlib.contextmanager
+def atomic_folder(path: str | Path) -> Iterator[Path]:
+    """A temporary folder path to write ``path``'s new content into (the block
+    creates it); when the block ends without an exception an older ``path`` is moved
+    aside, the new folder renamed to ``path`` and the old one removed; when it raises,
+    the temporary folder is removed. A kill leaves the old folder or the new one under
+    ``path`` (and at most hidden ``.tmp`` / ``.old`` folders beside it)."""
+    target = Path(path)
+    if not target.parent.is_dir():
+        raise ValueError(
+            f"cannot write {str(target)!r}: no folder {str(target.parent)!r}"
+        )
+    tmp, old = _temp_name(target), None
+    try:
+        yield tmp
+        if not tmp.is_dir():
+            raise RuntimeError(f"nothing was written to the folder of {target}")
+        if target.exists():
+            old = _temp_name(target, "old")
+            os.replace(target, old)
+        os.replace(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
     _fsync_dir(target.parent)
 
 

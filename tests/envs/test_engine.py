@@ -236,3 +236,22 @@ def test_non_finite_action_names_the_slot():
         eng.step(A)
     with pytest.raises(ValueError, match=r"shape \(14, 2\), expected \(14, 3\)"):
         eng.step(np.zeros((eng.n, 2)))
+
+
+def test_observation_builder_checks_the_layout_size():
+    """A layout that does not match what the observation kernel writes (here: one
+    more flight-plan row than the plan has) is an error, not a silently padded
+    observation."""
+    from uav_subsume_env.envs.observation import ObservationBuilder, make_layout
+
+    eng = Engine("paper", 1)
+    eng.reset([0])
+    assert eng.observe().shape == (eng.n, eng.layout.size)
+    W = eng.sim.guidance.kstate.waypoints_n.shape[1]
+    wrong = make_layout(eng.sim.n_candidates, eng.scenario.n_neighbours, W + 1,
+                        eng.layers)  # fmt: skip
+    eng._observer = ObservationBuilder(
+        wrong, eng.n, eng.n_uavs, eng.scenario.n_neighbours, eng.obs_dtype
+    )
+    with pytest.raises(RuntimeError, match="observations_k wrote"):
+        eng.observe()

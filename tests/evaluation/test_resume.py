@@ -168,3 +168,32 @@ def test_results_files_are_never_half_written(tmp_path):
     assert all(
         p.name.startswith(".summary.") for p in tmp_path.iterdir() if p != target
     )
+
+
+def test_atomic_folder_replaces_whole_or_not_at_all(tmp_path):
+    """``atomic_folder``: the new folder replaces the old one only when the block
+    ends; a block that raises leaves the old folder as it was and no temporary
+    folder; the temporary names are the ones ``--resume`` cleans up."""
+    from train.checkpoint import _LEFTOVER
+    from uav_subsume_env._atomic import atomic_folder
+
+    target = tmp_path / "step_000000120"
+    with atomic_folder(target) as tmp:
+        assert _LEFTOVER.match(tmp.name), tmp.name
+        tmp.mkdir()
+        (tmp / "a.txt").write_text("one")
+    assert (target / "a.txt").read_text() == "one"
+    with atomic_folder(target) as tmp:
+        tmp.mkdir()
+        (tmp / "b.txt").write_text("two")
+    assert sorted(p.name for p in target.iterdir()) == ["b.txt"]
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_folder(target) as tmp:
+            tmp.mkdir()
+            (tmp / "c.txt").write_text("three")
+            raise KeyboardInterrupt
+    assert sorted(p.name for p in target.iterdir()) == ["b.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["step_000000120"]
+    with pytest.raises(RuntimeError, match="nothing was written"):
+        with atomic_folder(target):
+            pass

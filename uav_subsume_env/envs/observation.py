@@ -399,13 +399,15 @@ def observations_k(inp, U, M, dt, time_limit, work, out):
     order) into ``out`` (n, D) (float32 or float64: rounded once, from the float64
     values). ``inp``: :class:`ObsInputs`; U UAVs per env; M neighbours (the m = min(M,
     U - 1) nearest other live UAVs of the env, closest first, ties by index); dt the
-    physics step and time_limit the episode length [s]; ``work``: :class:`ObsWork`."""
+    physics step and time_limit the episode length [s]; ``work``: :class:`ObsWork`.
+    Returns the columns written per row (the layout's size when the two agree)."""
     x, sens = inp.x, inp.sens
     n = x.shape[0]
     K = sens.p_o_n.shape[1]
     W = inp.plan.shape[1]
     L = inp.activity.shape[1]
     m = min(M, U - 1) if U > 1 else 0
+    c = 0
     for i in range(n):
         xi = x[i]
         p = xi[0:3]
@@ -495,6 +497,8 @@ def observations_k(inp, U, M, dt, time_limit, work, out):
             c += 4
         for k in range(4):  # controls
             out[i, c + k] = inp.delta[i, k]
+        c += 4
+    return c
 
 
 class ObservationBuilder:
@@ -530,7 +534,11 @@ class ObservationBuilder:
         args = (inp, self.U, self.M, float(dt), float(time_limit), self.work, out)
         if self._entry is None:
             self._entry = entry_point(observations_k, args)
-        self._entry(*args)
+        D = self._entry(*args)
+        if D != self.layout.size:  # the kernel and make_layout disagree: a bug here
+            raise RuntimeError(
+                f"observations_k wrote {D} columns, the layout has {self.layout.size}"
+            )
         return out
 
 

@@ -513,9 +513,9 @@ class Scenario:
     @property
     def residual_slots(self) -> tuple[str, ...]:
         """Names of the residual slots, in layer order."""
-        from uav_subsume_env.guidance.subsumption import _RESIDUAL
+        from uav_subsume_env.guidance import residual_layer_names
 
-        return tuple(x for x in self.resolved_layers if _RESIDUAL.fullmatch(x))
+        return residual_layer_names(self.resolved_layers)
 
     @property
     def agents(self) -> tuple[str, ...]:

@@ -57,6 +57,7 @@ from .subsumption import (
     layer_codes,
     layer_params,
     make_waypoints,
+    residual_layer_names,
     user_layer_names,
     validate_layers,
 )
@@ -166,6 +167,7 @@ __all__ = [
     "registered_layers",
     "turn_to_k",
     "unregister_layer",
+    "residual_layer_names",
     "user_layer_names",
     "validate_layers",
     "waypoint_switch",

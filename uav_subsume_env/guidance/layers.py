@@ -52,7 +52,7 @@ from numpy.typing import NDArray
 from uav_subsume_env._jit import _FLAGS, kernel, kernel_inline
 from uav_subsume_env.rotations import quat_rotate_inverse_k
 
-from .tasks import roll_free_k
+from .tasks import RESIDUAL_NAME, TASK_NAMES, roll_free_k
 
 __all__ = [
     "LAYER_SIGNATURE",
@@ -81,8 +81,6 @@ warnings.filterwarnings(
 MAX_USER_LAYERS = 4
 
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
-_RESERVED = ("waypoint", "collision", "uav", "ground", "wind")
-_RESIDUAL = re.compile(r"residual(_[A-Za-z0-9_]+)?")
 
 
 class LayerView(NamedTuple):
@@ -391,7 +389,7 @@ def register_layer(
         raise ValueError(
             f"layer name must be an identifier (letters, digits, _), got {name!r}"
         )
-    if name in _RESERVED or _RESIDUAL.fullmatch(name):
+    if name in TASK_NAMES or RESIDUAL_NAME.fullmatch(name):
         raise ValueError(f"{name!r} is a built-in layer name; choose another")
     if name in _REGISTRY and not replace:
         raise ValueError(
@@ -549,9 +547,8 @@ def check_layers(
 def user_layers(
     names: Sequence[str],
     layer_params: Mapping[str, Mapping[str, float]] | None = None,
-) -> tuple[UserLayers, int]:
-    """The :class:`UserLayers` of the registered layers ``names`` (in slot order) and
-    the state size the kernel state needs (the largest ``state_size``).
+) -> UserLayers:
+    """The :class:`UserLayers` of the registered layers ``names`` (in slot order).
 
     Raises:
         ValueError: as :func:`check_layers`.
@@ -566,8 +563,7 @@ def user_layers(
         limited[j] = layer.limited
         v = layer.params(layer_params.get(layer.name))
         params[j, : v.size] = v
-    S = max([x.state_size for x in layers] + [0])
-    return UserLayers(addr, params, limited), S
+    return UserLayers(addr, params, limited)
 
 
 # ------------------------------------------------------------------------ helpers

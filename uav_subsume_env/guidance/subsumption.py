@@ -58,7 +58,6 @@ w_nd_d_dot straight through.
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
@@ -80,8 +79,10 @@ from uav_subsume_env.rotations import (
 )
 
 from .filters import FilterState, filter_coefficients_k, filter_step_k
-from .layers import LayerView, call_layer_k, is_registered, user_layers
+from .layers import LayerView, call_layer_k, get_layer, is_registered, user_layers
 from .tasks import (
+    RESIDUAL_NAME,
+    TASK_NAMES,
     CollisionLatch,
     GuidanceConfig,
     GuidanceInput,
@@ -118,6 +119,8 @@ __all__ = [
     "LAYER_USER0",
     "layer_codes",
     "layer_params",
+    "residual_layer_names",
+    "user_layer_names",
     "validate_layers",
     "GuidanceState",
     "ComposeResult",
@@ -141,10 +144,8 @@ PAPER_LAYERS: tuple[str, ...] = ("waypoint", "collision", "ground", "wind")
 #: The default: the paper's with UAV-UAV avoidance as a layer of its own above the
 #: buildings (:func:`~uav_subsume_env.guidance.tasks.uav_task_k`, issue 13).
 DEFAULT_LAYERS: tuple[str, ...] = ("waypoint", "collision", "uav", "ground", "wind")
-TASK_NAMES: tuple[str, ...] = ("waypoint", "collision", "uav", "ground", "wind")
 #: Safety layers whose activity subsumes a lower residual's airspeed command.
 SPEED_GATE_LAYERS: tuple[str, ...] = ("collision", "uav", "ground")
-_RESIDUAL = re.compile(r"residual(_[A-Za-z0-9_]+)?")
 
 #: Layer codes of the compiled composer.
 LAYER_WAYPOINT = 0
@@ -187,7 +188,7 @@ def validate_layers(layers: Sequence[str]) -> tuple[str, ...]:
         if not isinstance(name, str):
             raise ValueError(f"guidance layer names must be strings, got {name!r}")
         if name not in TASK_NAMES and not (
-            _RESIDUAL.fullmatch(name) or is_registered(name)
+            RESIDUAL_NAME.fullmatch(name) or is_registered(name)
         ):
             raise ValueError(
                 f"unknown guidance layer {name!r} (not built in, not a residual slot "
@@ -201,20 +202,20 @@ def validate_layers(layers: Sequence[str]) -> tuple[str, ...]:
     return layers
 
 
-def _residual_names(layers: tuple[str, ...]) -> tuple[str, ...]:
-    return tuple(x for x in layers if _RESIDUAL.fullmatch(x))
+def residual_layer_names(layers: Sequence[str]) -> tuple[str, ...]:
+    """The residual slots of a layer list, in order."""
+    return tuple(x for x in layers if RESIDUAL_NAME.fullmatch(x))
 
 
 def user_layer_names(layers: Sequence[str]) -> tuple[str, ...]:
     """The registered layers of a layer list, in order (their slots)."""
     return tuple(
-        x for x in layers if x not in TASK_NAMES and not _RESIDUAL.fullmatch(x)
+        x for x in layers if x not in TASK_NAMES and not RESIDUAL_NAME.fullmatch(x)
     )
 
 
 def _user_state_size(layers: tuple[str, ...]) -> tuple[int, int]:
-    from .layers import get_layer
-
+    """(NU, S): the registered layers of the list and the largest ``state_size``."""
     names = user_layer_names(layers)
     return len(names), max([get_layer(x).state_size for x in names] + [0])
 
@@ -240,7 +241,7 @@ def layer_codes(layers: Sequence[str]) -> tuple[NDArray[np.int64], NDArray[np.in
     for k, name in enumerate(layers):
         if name in _TASK_CODES:
             codes[k] = _TASK_CODES[name]
-        elif _RESIDUAL.fullmatch(name):
+        elif RESIDUAL_NAME.fullmatch(name):
             codes[k], slots[k] = LAYER_RESIDUAL, r
             r += 1
         else:
@@ -505,7 +506,7 @@ def initial_state(
         collision=CollisionLatch.empty(n),
         ground_active=np.zeros(n, bool),
         wind_filter=FilterState.zeros((n,), 4),
-        residuals=tuple(ResidualState.empty(n) for _ in _residual_names(layers)),
+        residuals=tuple(ResidualState.empty(n) for _ in residual_layer_names(layers)),
         q_prev=np.tile(IDENTITY, (n, 1)),
         w_filter=FilterState.zeros((n,), 3),
         uav=UavLatch.empty(n),
@@ -1036,11 +1037,11 @@ def compose(
     codes, slots = layer_codes(layers)
     sens = make_sensors(inp, config)
     n = sens.p_n.shape[0]
-    res = _residual_stack(residuals, _residual_names(layers), n)
+    res = _residual_stack(residuals, residual_layer_names(layers), n)
     ks = _kernel_state(state, n, _user_state_size(layers))
     out = GuidanceKernelOut.empty(n, len(layers))
     gp = layer_params(config, layers)
-    ul, _ = user_layers(user_layer_names(layers), config.layer_params_dict)
+    ul = user_layers(user_layer_names(layers), config.layer_params_dict)
     _compose_loop(gp, codes, slots, sens, float(inp.dt), ks, res, ul, out)
     result = ComposeResult(
         q_nd=out.q_nd,
@@ -1118,11 +1119,11 @@ class SubsumptionGuidance:
             raise ValueError("config must be a GuidanceConfig")
         self.config, self.n = config, int(n)
         self.layers = validate_layers(layers)
-        self.residual_layers = _residual_names(self.layers)
+        self.residual_layers = residual_layer_names(self.layers)
         self.params = layer_params(config, self.layers)
         self.codes, self.slots = layer_codes(self.layers)
         self.user_layers = user_layer_names(self.layers)
-        self.user, _ = user_layers(self.user_layers, config.layer_params_dict)
+        self.user = user_layers(self.user_layers, config.layer_params_dict)
         self._user_shape = _user_state_size(self.layers)
         self.kstate = _kernel_state(
             initial_state(self.n, self.layers, config), self.n, self._user_shape

@@ -41,6 +41,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import re
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -169,6 +170,10 @@ _FILTER_METHODS = ("exact", "semi_implicit")
 _RESIDUAL_RATES = ("zero", "difference")
 _UAV_ACTIVATIONS = ("desired", "cpa")
 _UAV_SIDES = ("sector", "right")
+#: The built-in task layers (names in ``layers=(...)``).
+TASK_NAMES: tuple[str, ...] = ("waypoint", "collision", "uav", "ground", "wind")
+#: A residual slot's name: ``residual`` or ``residual_<tag>``.
+RESIDUAL_NAME = re.compile(r"residual(_[A-Za-z0-9_]+)?")
 
 
 def _layer_params_pairs(lp: object) -> tuple:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 
 from uav_subsume_env.guidance.layers import turn_to_k
+from uav_subsume_env.rotations import quat_rotate_k
 
 #: parameter names and defaults [m, m, m, m, m, rad] (``params`` order)
 PARAMS = {
@@ -37,11 +38,11 @@ def no_fly_zone(view, params, state, q_out, w_out):  # noqa: ANN001, ANN201
     rE = view.p_n[1] - params[_E]
     d = math.sqrt(rN * rN + rE * rE)
     R = params[_R] + params[_M]  # the inflated circle
-    # the direction asked by the layers below: x axis of frame a, R(q_na) e1
-    w, x, y, z = view.q_na[0], view.q_na[1], view.q_na[2], view.q_na[3]
-    h0 = 1.0 - 2.0 * (y * y + z * z)
-    h1 = 2.0 * (x * y + w * z)
-    h2 = 2.0 * (x * z - w * y)
+    # the direction asked by the layers below: x axis of frame a, R(q_na) e1 (w_out
+    # as scratch; the rate is written last)
+    w_out[0], w_out[1], w_out[2] = 1.0, 0.0, 0.0
+    quat_rotate_k(view.q_na, w_out, w_out)
+    h0, h1, h2 = w_out[0], w_out[1], w_out[2]
     hn = math.sqrt(h0 * h0 + h1 * h1)
     if d > R + params[_RANGE] or hn < 1e-6 or d < 1e-6:
         state[0] = 0.0
