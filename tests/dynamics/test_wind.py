@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import pickle
 
 import numpy as np
 import pytest
@@ -456,3 +457,20 @@ def test_generator_chunked_draws_equal_contiguous():
         [g.standard_normal(5), g.standard_normal(333), g.standard_normal(662)]
     )
     np.testing.assert_array_equal(a, b)
+
+
+def test_a_pickled_wind_goes_on_like_the_original():
+    """The refill draws through bit-generator addresses of this process's streams: a
+    copy (pickled, as for a worker or a checkpoint) takes its own and continues the
+    original's winds exactly, across refills."""
+    n, dt = 3, 0.01
+    wind = Wind(n, [10.0, 0.0, 0.0], DRYDEN_SIMULINK, _streams(21, n), block=16)
+    wind.reset(np.full(n, 40.0), np.full(n, 50.0))
+    h, V = np.full(n, 40.0), np.full(n, 50.0)
+    for _ in range(37):
+        wind.step(dt, h, V)
+    copy = pickle.loads(pickle.dumps(wind))
+    a = np.array([wind.step(dt, h, V) for _ in range(100)])
+    b = np.array([copy.step(dt, h, V) for _ in range(100)])
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(wind.stream_addresses, copy.stream_addresses)

@@ -48,9 +48,11 @@ public functions and :class:`Wind` are thin wrappers around one compiled loop ov
 Randomness (ARCHITECTURE.md "Randomness"): one ``numpy.random.Generator`` per aircraft.
 Aircraft i consumes exactly 5 standard normals per step and 5 per reset from its own
 stream, in order; its wind never depends on the batch size or on the noise block size.
-The normals are drawn ahead in Python into ``Wind.noise`` (n, B, 5) and read by the
-kernels at the per-aircraft position ``Wind.noise_pos``; see :class:`Wind` for the
-protocol a compiled driver follows to run K substeps in one call.
+The normals are drawn ahead into ``Wind.noise`` (n, B, 5), by one compiled call
+(:func:`refill_streams_k`, NumPy's own ziggurat over each aircraft's bit generator,
+:mod:`uav_subsume_env._random`) for all aircraft, and read by the kernels at the
+per-aircraft position ``Wind.noise_pos``; see :class:`Wind` for the protocol a
+compiled driver follows to run K substeps in one call.
 """
 
 from __future__ import annotations
@@ -65,6 +67,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uav_subsume_env._jit import kernel
+from uav_subsume_env._random import bitgen_addresses, standard_normal_k
 
 __all__ = [
     "DrydenConfig",
@@ -732,6 +735,32 @@ def dryden_wind_out_k(dp, st, i, wind_out):
         )
 
 
+@kernel
+def refill_streams_k(addr, noise, pos, k, i0, i1):
+    """Per-aircraft streams: give every aircraft i0 <= i < i1 with fewer than k
+    unread rows of ``noise`` a full buffer (its unread rows move to the front, new
+    draws of its own stream follow; ``pos[i] = 0``), k <= the buffer's capacity.
+
+    ``addr`` (n, 3) int64: each aircraft's bit-generator addresses
+    (:attr:`Wind.stream_addresses`). The rows drawn are those of
+    ``rngs[i].standard_normal(out=...)``, bit for bit.
+    """
+    cap = noise.shape[1]
+    for i in range(i0, i1):
+        p = pos[i]
+        if cap - p >= k:
+            continue
+        row, a = noise[i], addr[i]
+        r = cap - p
+        for j in range(r):
+            for c in range(NOISE_PER_STEP):
+                row[j, c] = row[p + j, c]
+        for j in range(r, cap):
+            for c in range(NOISE_PER_STEP):
+                row[j, c] = standard_normal_k(a)
+        pos[i] = 0
+
+
 # ---------------------------------------------------------------- compiled loops
 @kernel
 def _parameters_loop(dp, h, out):
@@ -900,6 +929,9 @@ class Wind:
         wind.reserve(K)                          # Python, before the call
         dp, st = wind.kernel_params, wind.state  # NamedTuples (live arrays)
         noise, pos = wind.noise, wind.noise_pos  # fetch AFTER reserve (may reallocate)
+        # per-aircraft streams: wind.prepare(K) instead of reserve(K), and the
+        # compiled call refills its own rows first (each thread its aircraft):
+        # refill_streams_k(wind.stream_addresses, noise, pos, K, i0, i1)
         # compiled: for substep j = 0..K-1, for every aircraft i (any order/thread):
         dryden_step_next_k(dp, st, noise, pos, i, dt, h_i, Va_i, wind_i)
         # == dryden_step_k(dp, st, i, dt, h_i, Va_i, noise[i, pos[i]], wind_i)
@@ -980,6 +1012,12 @@ class Wind:
         cap = self._block_len if self._config.turbulence else 0
         self._noise = np.zeros((n, cap, NOISE_PER_STEP))
         self._pos = np.full(n, cap, dtype=np.int64)
+        self._addr: NDArray[np.int64] | None = None  # see stream_addresses
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_addr"] = None  # addresses of this process's generators
+        return state
 
     # ------------------------------------------------------------------ accessors
     @property
@@ -1011,6 +1049,18 @@ class Wind:
     def noise_pos(self) -> NDArray[np.int64]:
         """(n,) int64 next unread row of ``noise`` per aircraft, live."""
         return self._pos
+
+    @property
+    def stream_addresses(self) -> NDArray[np.int64]:
+        """(n, 3) int64 bit-generator addresses of the aircraft streams for
+        :func:`refill_streams_k` (:func:`~uav_subsume_env._random.bitgen_addresses`;
+        zeros without per-aircraft streams). Valid while this Wind lives."""
+        if self._addr is None:
+            addr = np.zeros((self._n, 3), np.int64)
+            for i, g in enumerate(self._rngs or ()):
+                addr[i] = bitgen_addresses(g)
+            self._addr = addr
+        return self._addr
 
     @property
     def mean_wind_n(self) -> FloatArray:
@@ -1088,6 +1138,7 @@ class Wind:
                 )
             for i, g in zip(idx, rngs):
                 self._rngs[i] = g
+            self._addr = None  # new generators: new addresses
         if not self._is_reset:
             if idx.size != n:
                 raise ValueError("the first reset must include every aircraft")
@@ -1152,8 +1203,24 @@ class Wind:
             return
         if self._rng_shared is not None:
             self._refill_shared(k)
-        else:
-            self._refill_streams(k)
+            return
+        self.prepare(k)
+        refill_streams_k(self.stream_addresses, self._noise, self._pos, k, 0, self._n)
+
+    def prepare(self, k: int) -> None:
+        """:meth:`reserve` for a compiled driver that refills the per-aircraft
+        streams itself (:func:`refill_streams_k` over its aircraft, see the class
+        docstring): only grows the buffer to hold k rows; a shared Generator is
+        refilled here. No-op with turbulence off."""
+        if int(k) != k or k < 0:
+            raise ValueError(f"k={k} must be an integer >= 0")
+        k = int(k)
+        if not self._config.turbulence:
+            return
+        if self._rng_shared is not None:
+            self.reserve(k)
+        elif k > self._noise.shape[1]:
+            self._grow(k)
 
     # ------------------------------------------------------------------ internals
     def _as_n(self, v: ArrayLike, name: str) -> FloatArray:
@@ -1177,25 +1244,18 @@ class Wind:
         m = np.ascontiguousarray(np.broadcast_to(m, (self._n, 3)))
         _set_mean_loop(self._dp, self._st, idx.astype(np.int64), m)
 
-    def _refill_streams(self, k: int) -> None:
-        """Per-aircraft streams: top up every aircraft with fewer than k unread rows."""
+    def _grow(self, k: int) -> None:
+        """Per-aircraft streams: a buffer of k > cap rows, every aircraft's unread
+        rows moved to its front and new draws of its stream after them."""
         noise, pos = self._noise, self._pos
         cap = noise.shape[1]
-        if k > cap:  # grow: every aircraft's unread rows move to a larger buffer
-            new = np.empty((self._n, k, NOISE_PER_STEP))
-            for i, g in enumerate(self._rngs):
-                r = cap - pos[i]
-                new[i, :r] = noise[i, pos[i] :]
-                g.standard_normal(out=new[i, r:])
-            self._noise = new
-            pos.fill(0)
-            return
-        for i in np.flatnonzero(cap - pos < k):
+        new = np.empty((self._n, k, NOISE_PER_STEP))
+        for i, g in enumerate(self._rngs):
             r = cap - pos[i]
-            row = noise[i]
-            row[:r] = row[pos[i] :].copy()
-            self._rngs[i].standard_normal(out=row[r:])
-            pos[i] = 0
+            new[i, :r] = noise[i, pos[i] :]
+            g.standard_normal(out=new[i, r:])
+        self._noise = new
+        pos.fill(0)
 
     def _refill_shared(self, k: int) -> None:
         """Shared Generator: draw whole (n, block, 5) blocks, as many as needed.

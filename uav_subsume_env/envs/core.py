@@ -86,6 +86,7 @@ from uav_subsume_env.dynamics.wind import (
     dryden_advance_k,
     dryden_update_k,
     dryden_wind_out_k,
+    refill_streams_k,
 )
 from uav_subsume_env.envs import _compile_ahead
 from uav_subsume_env.guidance.governor import (
@@ -569,8 +570,8 @@ _CHUNK = 8
 @kernel
 def _run_envs(
     e_start, e_stop, K, k0, clear_acc, mode, shadow, propagate, margins, cp, af, ap,
-    aks, gp, codes, slots, gks, ul, gout, gvp, govks, ref, dp, wst, noise, pos, m, box,
-    st, sens, residuals, Vd, q_cmd, w_cmd, w_dot_cmd, surfaces,
+    aks, gp, codes, slots, gks, ul, gout, gvp, govks, ref, dp, wst, noise, pos, waddr,
+    m, box, st, sens, residuals, Vd, q_cmd, w_cmd, w_dot_cmd, surfaces,
 ):  # fmt: skip
     """K substeps of envs [e_start, e_stop), in chunks of ``_CHUNK`` envs (see the
     module docstring for one substep); k0: index of the first substep in the command
@@ -581,6 +582,8 @@ def _run_envs(
     separate per-env kernel under it was one more copy of the whole driver to compile.
     """
     U, dt = cp.n_uavs, cp.dt
+    if dp.turbulence:  # the K rows of noise of these envs' aircraft, drawn here
+        refill_streams_k(waddr, noise, pos, K, e_start * U, e_stop * U)
     for c0 in range(e_start, e_stop, _CHUNK):
         c1 = min(c0 + _CHUNK, e_stop)
         if clear_acc:
@@ -1317,12 +1320,13 @@ class Simulator:
         hook = self.substep_hook
         calls = [(0, K)] if hook is None else [(k, 1) for k in range(K)]
         for k0, k_n in calls:
-            w.reserve(k_n)
+            w.prepare(k_n)  # the driver draws the noise (refill_streams_k)
             args = (
                 k_n, k0, k0 == 0, mode, shadow, bool(propagate), marg, self._cp,
                 self._af, ap.params, ap.state, g.params, g.codes, g.slots, g.kstate,
                 g.user, self._gout, gv.params, gv.kstate, self._ref, w.kernel_params,
-                w.state, w.noise, w.noise_pos, self.world.arrays, self._box.params,
+                w.state, w.noise, w.noise_pos, w.stream_addresses, self.world.arrays,
+                self._box.params,
                 self._st, self._sens, res, Vd_arr, qc, wc, wdc, surf,
             )  # fmt: skip
             _over_envs(self._driver(args), self.n_envs, *args)
