@@ -8,8 +8,8 @@ and Numba share, calling the bit generator's own C functions through their addre
 have drawn and advances the same generator state, so a stream can be drawn from by
 NumPy and by a kernel in turn (``tests/test_random.py`` checks both against NumPy for
 every bit generator NumPy ships). Used by :class:`~uav_subsume_env.dynamics.wind.Wind`
-to refill its per-aircraft noise inside the compiled driver instead of one NumPy call per
-aircraft.
+to refill its per-aircraft noise inside the compiled driver instead of one NumPy call
+per aircraft.
 
 An aircraft's "address row" is ``int64 (3,)``: the bit generator's state pointer, its
 ``next_uint64`` and its ``next_double``. The :class:`~numpy.random.Generator` it came

@@ -1,8 +1,8 @@
 """Bit-for-bit determinism of the compiled core: batch size, threads, processes, JIT.
 
-The compiled driver runs envs in parallel (``prange``); env e's result must not
-depend on how many envs fly beside it, on the thread count or on the process, and the
-same source must run as plain Python with ``NUMBA_DISABLE_JIT=1``.
+The compiled driver runs blocks of envs in threads (``core._over_envs``); env e's
+result must not depend on how many envs fly beside it, on the thread count or on the
+process, and the same source must run as plain Python with ``NUMBA_DISABLE_JIT=1``.
 """
 
 from __future__ import annotations
@@ -86,12 +86,15 @@ def test_env_alone_equals_env_among_1024():
 
 
 def test_thread_counts_and_processes_agree():
-    sim = _sim(16, range(16))
-    sim.run(60)
-    here = hashlib.sha256(np.ascontiguousarray(sim.x).tobytes()).hexdigest()
-    h1 = _run({"NUMBA_NUM_THREADS": "1"}, "16", "7", "60")
-    h2 = _run({"NUMBA_NUM_THREADS": "2"}, "16", "7", "60")
-    assert h1 == h2 == here
+    # 16 envs: one even block per thread; 40 (5 driver chunks): chunk blocks that
+    # the threads take in turn (core._over_envs)
+    for E in ("16", "40"):
+        sim = _sim(int(E), range(int(E)))
+        sim.run(60)
+        here = hashlib.sha256(np.ascontiguousarray(sim.x).tobytes()).hexdigest()
+        h1 = _run({"NUMBA_NUM_THREADS": "1"}, E, "7", "60")
+        h2 = _run({"NUMBA_NUM_THREADS": "2"}, E, "7", "60")
+        assert h1 == h2 == here
 
 
 def test_disable_jit_runs_the_same_source(tmp_path):

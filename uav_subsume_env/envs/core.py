@@ -724,6 +724,10 @@ def _run_envs(
 
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}  # by thread count
+#: blocks of envs per thread in :func:`_over_envs` (dynamic scheduling): the last
+#: block any thread takes is what the others may wait for; 1,024 envs x 7 UAVs on 2
+#: threads waited ~3-7 % of a call with 1 block per thread, ~1-2 % with 16
+_BLOCKS_PER_THREAD = 16
 
 
 def n_threads() -> int:
@@ -732,20 +736,35 @@ def n_threads() -> int:
 
 
 def _over_envs(fn: Any, E: int, *args: Any) -> None:
-    """``fn(e_start, e_stop, *args)`` over contiguous blocks of the E envs, one block
-    per thread (the kernels release the GIL). Env e runs in one thread, in a fixed
-    order, and shares no mutable state with the others: its result does not depend
-    on the thread count or on the batch."""
+    """``fn(e_start, e_stop, *args)`` over contiguous blocks of the E envs, in
+    threads (the kernels release the GIL): up to :data:`_BLOCKS_PER_THREAD` blocks
+    per thread of whole driver chunks (one even block per thread when there are
+    fewer than two chunks per thread), taken in turn by whichever thread is free (so
+    a thread slowed by the machine does not hold the others up). Env e runs in
+    one thread, in a fixed order, and shares no mutable state with the others: its
+    result does not depend on the thread count, the blocks or the batch."""
     T = min(n_threads(), E)
     if T <= 1 or E < 4:
         fn(0, E, *args)
         return
     pool = _POOLS.get(T)
-    if pool is None:  # T - 1 workers: the calling thread takes the first block
+    if pool is None:  # T - 1 workers: the calling thread works too
         pool = _POOLS[T] = ThreadPoolExecutor(T - 1, thread_name_prefix="uav-core")
-    cuts = [E * t // T for t in range(T + 1)]
-    futs = [pool.submit(fn, cuts[t], cuts[t + 1], *args) for t in range(1, T)]
-    fn(cuts[0], cuts[1], *args)
+    chunks = -(-E // _CHUNK)
+    if chunks >= 2 * T:  # whole chunks, several per thread
+        B = min(chunks, _BLOCKS_PER_THREAD * T)
+        cuts = [min(E, _CHUNK * (chunks * b // B)) for b in range(B + 1)]
+    else:  # too few chunks to balance: one even block per thread
+        B = T
+        cuts = [E * b // B for b in range(B + 1)]
+    blocks = iter(range(B))  # next() on it is atomic under the GIL
+
+    def work() -> None:
+        for b in blocks:
+            fn(cuts[b], cuts[b + 1], *args)
+
+    futs = [pool.submit(work) for _ in range(T - 1)]
+    work()
     for f in futs:
         f.result()
 
