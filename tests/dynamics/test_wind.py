@@ -474,3 +474,25 @@ def test_a_pickled_wind_goes_on_like_the_original():
     b = np.array([copy.step(dt, h, V) for _ in range(100)])
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(wind.stream_addresses, copy.stream_addresses)
+
+
+def test_reserve_beyond_the_block_grows_the_buffer_in_draw_order():
+    """reserve(k) with k larger than the block: a larger buffer, each aircraft's
+    unread rows first and its stream's next draws after them (what a driver running
+    more substeps per call than the block holds needs)."""
+    n, h, V = 3, np.full(3, 40.0), np.full(3, 50.0)
+    big = Wind(n, [10.0, 0.0, 0.0], DRYDEN_SIMULINK, _streams(5, n), block=512)
+    small = Wind(n, [10.0, 0.0, 0.0], DRYDEN_SIMULINK, _streams(5, n), block=3)
+    for w in (big, small):
+        w.reset(h, V)
+        w.step(0.01, h, V)  # aircraft partway into their blocks
+    small.reserve(10)
+    assert small.noise.shape[1] == 10
+    for i in range(n):
+        pb, ps = big.noise_pos[i], small.noise_pos[i]
+        np.testing.assert_array_equal(
+            small.noise[i, ps : ps + 10], big.noise[i, pb : pb + 10]
+        )
+    a = np.array([big.step(0.01, h, V) for _ in range(40)])
+    b = np.array([small.step(0.01, h, V) for _ in range(40)])
+    np.testing.assert_array_equal(a, b)

@@ -48,9 +48,10 @@ public functions and :class:`Wind` are thin wrappers around one compiled loop ov
 Randomness (ARCHITECTURE.md "Randomness"): one ``numpy.random.Generator`` per aircraft.
 Aircraft i consumes exactly 5 standard normals per step and 5 per reset from its own
 stream, in order; its wind never depends on the batch size or on the noise block size.
-The normals are drawn ahead into ``Wind.noise`` (n, B, 5), by one compiled call
+The normals are drawn ahead into ``Wind.noise`` (n, B, 5) by a compiled refill
 (:func:`refill_streams_k`, NumPy's own ziggurat over each aircraft's bit generator,
-:mod:`uav_subsume_env._random`) for all aircraft, and read by the kernels at the
+:mod:`uav_subsume_env._random`; the driver runs it per thread for its aircraft,
+:meth:`Wind.reserve` for all of them) and read by the kernels at the
 per-aircraft position ``Wind.noise_pos``; see :class:`Wind` for the protocol a
 compiled driver follows to run K substeps in one call.
 """
@@ -1188,29 +1189,22 @@ class Wind:
     def reserve(self, k: int) -> None:
         """Make sure every aircraft has at least k drawn, unread noise rows.
 
-        Refills in Python, one draw per aircraft stream that runs short (its unread
-        rows move to the front of its buffer and new rows follow them, so each stream
-        is used strictly in draw order), or one block draw of the shared Generator.
-        May reallocate ``noise`` (fetch it after this call); resets ``noise_pos`` of
-        the refilled aircraft in place. No-op with turbulence off.
+        Refills every aircraft stream that runs short in one compiled call
+        (:func:`refill_streams_k`: its unread rows move to the front of its buffer
+        and new rows follow them, so each stream is used strictly in draw order), or
+        draws blocks of the shared Generator. May reallocate ``noise`` (fetch it
+        after this call); resets ``noise_pos`` of the refilled aircraft in place.
+        No-op with turbulence off.
         """
-        if int(k) != k or k < 0:
-            raise ValueError(f"k={k} must be an integer >= 0")
-        k = int(k)
-        if not self._config.turbulence:
-            return
-        if self._noise.shape[1] - int(self._pos.max()) >= k:
-            return
-        if self._rng_shared is not None:
-            self._refill_shared(k)
-            return
         self.prepare(k)
-        refill_streams_k(self.stream_addresses, self._noise, self._pos, k, 0, self._n)
+        if self._config.turbulence and self._rngs is not None:  # per-aircraft streams
+            addr, n = self.stream_addresses, self._n
+            refill_streams_k(addr, self._noise, self._pos, int(k), 0, n)
 
     def prepare(self, k: int) -> None:
         """:meth:`reserve` for a compiled driver that refills the per-aircraft
         streams itself (:func:`refill_streams_k` over its aircraft, see the class
-        docstring): only grows the buffer to hold k rows; a shared Generator is
+        docstring): only makes the buffer hold k rows; a shared Generator is
         refilled here. No-op with turbulence off."""
         if int(k) != k or k < 0:
             raise ValueError(f"k={k} must be an integer >= 0")
@@ -1218,7 +1212,8 @@ class Wind:
         if not self._config.turbulence:
             return
         if self._rng_shared is not None:
-            self.reserve(k)
+            if self._noise.shape[1] - int(self._pos.max()) < k:
+                self._refill_shared(k)
         elif k > self._noise.shape[1]:
             self._grow(k)
 
@@ -1245,17 +1240,14 @@ class Wind:
         _set_mean_loop(self._dp, self._st, idx.astype(np.int64), m)
 
     def _grow(self, k: int) -> None:
-        """Per-aircraft streams: a buffer of k > cap rows, every aircraft's unread
-        rows moved to its front and new draws of its stream after them."""
-        noise, pos = self._noise, self._pos
-        cap = noise.shape[1]
+        """Per-aircraft streams: a buffer of k > cap rows, the old rows at its end
+        (every aircraft then has fewer than k unread rows, which the next
+        :func:`refill_streams_k` moves to the front, drawing the rest)."""
+        cap = self._noise.shape[1]
         new = np.empty((self._n, k, NOISE_PER_STEP))
-        for i, g in enumerate(self._rngs):
-            r = cap - pos[i]
-            new[i, :r] = noise[i, pos[i] :]
-            g.standard_normal(out=new[i, r:])
+        new[:, k - cap :] = self._noise
+        self._pos += k - cap
         self._noise = new
-        pos.fill(0)
 
     def _refill_shared(self, k: int) -> None:
         """Shared Generator: draw whole (n, block, 5) blocks, as many as needed.
