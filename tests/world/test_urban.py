@@ -426,6 +426,54 @@ def test_uav_swept_closest_approach():
     assert np.all(c.kind == COLLISION_NONE)
 
 
+def _uav_contacts_reference(p0, p1, alive, dmin):
+    """Earliest contact of each UAV with another by brute force over ordered pairs:
+    the smallest t in [0, 1] with |r + t d| <= dmin (numpy's quadratic roots), the
+    lowest other index on ties; (inf, -1) if none."""
+    U = len(p0)
+    t_best, j_best = np.full(U, np.inf), np.full(U, -1)
+    for i in range(U):
+        for j in range(U):
+            if i == j or not (alive[i] and alive[j]):
+                continue
+            r = p0[i] - p0[j]
+            d = (p1[i] - p1[j]) - r
+            if r @ r < dmin * dmin:
+                t = 0.0
+            else:
+                roots = np.roots([d @ d, 2 * r @ d, r @ r - dmin * dmin])
+                real = roots[np.isreal(roots)].real
+                t = real.min() if d @ d > 0 and real.size else np.inf
+                t = t if 0.0 <= t <= 1.0 else np.inf
+            if t < t_best[i]:
+                t_best[i], j_best[i] = t, j
+    return t_best, j_best
+
+
+def test_uav_contacts_match_a_brute_force_over_ordered_pairs():
+    """Each pair solved once (symmetric) gives every UAV the contact that solving
+    each ordered pair gives: earliest time, lowest index on ties, dead ones out."""
+    rng = np.random.default_rng(7)
+    m = UrbanMap()
+    hits = 0
+    for trial in range(200):
+        U = int(rng.integers(2, 9))
+        p0 = rng.uniform(-6.0, 6.0, (U, 3)) + [0.0, 0.0, -100.0]
+        p1 = p0 + rng.uniform(-2.0, 2.0, (U, 3))
+        if trial % 10 == 0:
+            p1[1] = p0[1] + (p1[0] - p0[0])  # a pair that moves together
+        alive = rng.random(U) > 0.15
+        c = m.collisions(p0, p1, alive, r_uav_collision=1.5)
+        t_ref, j_ref = _uav_contacts_reference(p0, p1, alive, 3.0)
+        uav = c.kind == COLLISION_UAV
+        hits += int(uav.sum())
+        assert np.array_equal(uav, np.isfinite(t_ref)), trial
+        assert np.array_equal(c.other[uav], j_ref[uav]), trial
+        np.testing.assert_allclose(c.t[uav], t_ref[uav], rtol=1e-9, atol=1e-12)
+        assert np.all(c.kind[~alive] == COLLISION_NONE)
+    assert hits > 100  # the test exercises contacts, not only misses
+
+
 # ----------------------------------------------------------------- ground
 
 

@@ -81,6 +81,7 @@ __all__ = [
     "min_uav_distance_k",
     "swept_ground_k",
     "swept_buildings_k",
+    "swept_pair_k",
     "swept_uav_k",
     "collisions_k",
 ]
@@ -1539,12 +1540,43 @@ def swept_buildings_k(m, p0_n, p1_n):
 
 
 @kernel
+def swept_pair_k(p0_n, p1_n, i, j, dmin):
+    """First time in [0, 1] at which aircraft i and j come closer than dmin (their
+    relative position moving linearly over the substep), inf if they do not.
+
+    The roots of ``|r + t d|^2 = dmin^2``: ``A t^2 + B t + C = 0`` with ``A = |d|^2``,
+    ``B = 2 r.d``, ``C = |r|^2 - dmin^2``; 0 if already closer (C < 0). Symmetric in
+    i and j bit for bit (r and d change sign exactly). No root is sought where none
+    can lie in [0, 1]: apart (C > 0) and not closing (B >= 0), or the line of the
+    relative motion passing farther than dmin (discriminant < 0).
+    """
+    r0 = p0_n[i, 0] - p0_n[j, 0]  # i - j at the start
+    r1 = p0_n[i, 1] - p0_n[j, 1]
+    r2 = p0_n[i, 2] - p0_n[j, 2]
+    d0 = (p1_n[i, 0] - p1_n[j, 0]) - r0  # its change over the substep
+    d1 = (p1_n[i, 1] - p1_n[j, 1]) - r1
+    d2 = (p1_n[i, 2] - p1_n[j, 2]) - r2
+    A = d0 * d0 + d1 * d1 + d2 * d2
+    Bq = 2.0 * (r0 * d0 + r1 * d1 + r2 * d2)
+    C = (r0 * r0 + r1 * r1 + r2 * r2) - dmin * dmin
+    if C < 0:
+        return 0.0  # already closer than dmin
+    disc = Bq * Bq - 4 * A * C
+    if not (A > 0 and disc >= 0) or (C > 0 and Bq >= 0):
+        return math.inf  # (C > 0, B >= 0: both roots below 0)
+    t1 = (-Bq - math.sqrt(disc)) / (2 * A)
+    if t1 >= 0 and t1 <= 1:
+        return t1
+    return math.inf
+
+
+@kernel
 def swept_uav_k(p0_n, p1_n, alive, i, dmin):
     """First time in [0, 1] at which aircraft i comes closer than dmin to another.
 
     ``p0_n``, ``p1_n``: (U, 3) positions of the env at the start and end of the
-    substep (linear relative motion); ``alive`` (U,). Returns ``(t, j)``,
-    ``(inf, -1)`` if none (the lowest j on ties).
+    substep (linear relative motion, :func:`swept_pair_k`); ``alive`` (U,). Returns
+    ``(t, j)``, ``(inf, -1)`` if none (the lowest j on ties).
     """
     bt, bj = math.inf, -1
     if not alive[i]:
@@ -1552,23 +1584,8 @@ def swept_uav_k(p0_n, p1_n, alive, i, dmin):
     for j in range(p0_n.shape[0]):
         if j == i or not alive[j]:
             continue
-        r0 = p0_n[i, 0] - p0_n[j, 0]  # self - other at the start
-        r1 = p0_n[i, 1] - p0_n[j, 1]
-        r2 = p0_n[i, 2] - p0_n[j, 2]
-        d0 = (p1_n[i, 0] - p1_n[j, 0]) - r0  # its change over the substep
-        d1 = (p1_n[i, 1] - p1_n[j, 1]) - r1
-        d2 = (p1_n[i, 2] - p1_n[j, 2]) - r2
-        A = d0 * d0 + d1 * d1 + d2 * d2
-        Bq = 2.0 * (r0 * d0 + r1 * d1 + r2 * d2)
-        C = (r0 * r0 + r1 * r1 + r2 * r2) - dmin * dmin
-        disc = Bq * Bq - 4 * A * C
-        As = A if A > 0 else 1.0
-        t1 = (-Bq - math.sqrt(max(disc, 0.0))) / (2 * As)
-        if not (A > 0 and disc >= 0):
-            t1 = math.inf
-        if C < 0:
-            t1 = 0.0  # already closer than dmin
-        if t1 >= 0 and t1 <= 1 and t1 < bt:
+        t1 = swept_pair_k(p0_n, p1_n, i, j, dmin)
+        if t1 < bt:
             bt, bj = t1, j
     return bt, bj
 
@@ -1579,8 +1596,10 @@ def collisions_k(m, p0_n, p1_n, alive, dmin, uavs, kind, other, t, p_hit_n):
 
     Aircraft are points for the ground and the buildings (swept segments
     ``p0_n[u] -> p1_n[u]``); UAV pairs collide when their centres come closer than
-    ``dmin = 2 r_uav_collision`` (with ``uavs``). The earliest event wins; on a tie
-    ground, then buildings, then UAVs.
+    ``dmin = 2 r_uav_collision`` (with ``uavs``; each pair is solved once,
+    :func:`swept_pair_k`, the lowest other index kept on ties as in
+    :func:`swept_uav_k`). The earliest event wins; on a tie ground, then buildings,
+    then UAVs.
 
     Args:
         m: ``MapArrays``; p0_n, p1_n: (U, 3); alive: (U,) bool (dead aircraft neither
@@ -1589,7 +1608,24 @@ def collisions_k(m, p0_n, p1_n, alive, dmin, uavs, kind, other, t, p_hit_n):
             else -1; t: (U,) out, fraction of the substep at contact (inf if none);
             p_hit_n: (U, 3) out, ``p0 + t (p1 - p0)`` (t = 1 if none).
     """
-    for u in range(p0_n.shape[0]):
+    U = p0_n.shape[0]
+    for u in range(U):  # t, other: first the earliest UAV contact of each
+        t[u] = math.inf
+        other[u] = -1
+    if uavs:  # each pair once; the others of u come in ascending order
+        for u in range(U):
+            if not alive[u]:
+                continue
+            for j in range(u + 1, U):
+                if not alive[j]:
+                    continue
+                tp = swept_pair_k(p0_n, p1_n, u, j, dmin)
+                if tp < t[u]:
+                    t[u], other[u] = tp, j
+                if tp < t[j]:
+                    t[j], other[j] = tp, u
+    for u in range(U):
+        tu, iu = t[u], other[u]
         tk, kk, ok = math.inf, COLLISION_NONE, -1
         if alive[u]:
             tg = swept_ground_k(m, p0_n[u], p1_n[u])
@@ -1598,10 +1634,8 @@ def collisions_k(m, p0_n, p1_n, alive, dmin, uavs, kind, other, t, p_hit_n):
             tb, ib = swept_buildings_k(m, p0_n[u], p1_n[u])
             if tb < tk:
                 tk, kk, ok = tb, COLLISION_BUILDING, ib
-            if uavs:
-                tu, iu = swept_uav_k(p0_n, p1_n, alive, u, dmin)
-                if tu < tk:
-                    tk, kk, ok = tu, COLLISION_UAV, iu
+            if tu < tk:
+                tk, kk, ok = tu, COLLISION_UAV, iu
         kind[u] = kk
         other[u] = ok
         t[u] = tk
