@@ -1265,6 +1265,8 @@ def collision_task_k(
         k = j_l if m < 0 else m
         if k < 0:
             continue
+        if m >= 0 and not (sens.in_box[i, k] and sens.valid[i, k]):
+            continue  # a new latch needs a candidate in the box (can, below)
         # the candidate's figures for the §6.5 rules
         p_o, p_o_dot = sens.p_o_n[i, k], sens.p_o_dot_n[i, k]
         uav = sens.is_uav[i, k]
