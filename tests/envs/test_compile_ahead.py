@@ -60,7 +60,7 @@ def test_child_signatures_are_the_driver_signatures(tmp_path):
     rows = [r.split() for r in out if r.strip()]
     assert [r[0] for r in rows] == [
         "guidance_step_k", "governor_step_k", "autopilot_step_k", "rk4_steps_k",
-        "collisions_k",
+        "collisions_envs_k",
     ]  # fmt: skip
     assert all(r[1:] == ["1", "True"] for r in rows), rows
 

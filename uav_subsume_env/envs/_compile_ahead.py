@@ -50,11 +50,11 @@ def signatures(sim: Any) -> list[tuple[Any, tuple]]:
     from uav_subsume_env.dynamics.fixedwing import rk4_steps_k
     from uav_subsume_env.guidance.governor import governor_step_k
     from uav_subsume_env.guidance.subsumption import guidance_step_k
-    from uav_subsume_env.world.urban import collisions_k
+    from uav_subsume_env.world.urban import collisions_envs_k
 
     g, gv, ap, cp = sim.guidance, sim.governor, sim.autopilot, sim._cp
     st, sens, gout, ref, dt = sim._st, sim._sens, sim._gout, sim._ref, cp.dt
-    i, sl = 0, slice(0, 2)  # two rows: x[sl, 0:3] is strided, as in the driver
+    i = 0  # no rows: the types only (x[:, 0:3] is strided, as in the driver)
     calls = [
         (guidance_step_k, (
             g.params, g.codes, g.slots, sens, i, i, cp.n_uavs, dt, g.kstate,
@@ -72,10 +72,10 @@ def signatures(sim: Any) -> list[tuple[Any, tuple]]:
             sim._af, i, i, st.live, st.x_prev, st.delta_cmd, st.wind_n, st.zero3, dt,
             st.rk4_work, st.x,
         )),
-        (collisions_k, (
-            sim.world.arrays, st.x_prev[sl, 0:3], st.x[sl, 0:3], st.live[sl], cp.dmin,
-            cp.uav_collisions, st.col_kind[sl], st.col_other[sl], st.col_t[sl],
-            st.col_p[sl],
+        (collisions_envs_k, (
+            sim.world.arrays, i, i, cp.n_uavs, st.x_prev[:, 0:3], st.x[:, 0:3],
+            st.live, cp.dmin, cp.uav_collisions, st.col_kind, st.col_other, st.col_t,
+            st.col_p,
         )),
     ]  # fmt: skip
     return [(k, tuple(k.typeof_pyval(a) for a in args)) for k, args in calls]

@@ -123,7 +123,7 @@ from uav_subsume_env.world.urban import (
     DetectionBox,
     UrbanMap,
     building_point_k,
-    collisions_k,
+    collisions_envs_k,
     detect_k,
     detect_uavs_k,
     ground_k,
@@ -429,12 +429,17 @@ def _sensors(n: int, Kp: int) -> Sensors:
 
 
 @kernel
-def _sense_envs(e_start, e_stop, cp, m, box, gks, st, sens, search=True):
+def _sense_envs(e_start, e_stop, cp, m, box, gks, st, sens, search=True, due=False):
     """Sensors of the aircraft of envs [e_start, e_stop) at their current state (see
     the module docstring); search False: air data and the ground only, the building
-    and UAV candidates held from the last search."""
+    and UAV candidates held from the last search; due: search in the envs whose next
+    substep is a guidance step (``steps % g_every == 0``) instead.
+
+    The driver calls it once per chunk of envs: an out-of-line call passes every
+    array of its NamedTuple arguments (about a thousand machine words here)."""
     for e in range(e_start, e_stop):
-        _sense_env(cp, m, box, gks, st, sens, e, search)
+        search_e = st.steps[e] % cp.g_every == 0 if due else search
+        _sense_env(cp, m, box, gks, st, sens, e, search_e)
 
 
 @kernel_inline
@@ -661,15 +666,14 @@ def _run_envs(
                     st.out_env[i] = True
                     for j in range(13):
                         st.x[i, j] = st.x_prev[i, j]
+            # swept collisions of the chunk's envs
+            collisions_envs_k(
+                m, c0, c1, U, st.x_prev[:, 0:3], st.x[:, 0:3], st.live, cp.dmin,
+                cp.uav_collisions, st.col_kind, st.col_other, st.col_t, st.col_p,
+            )  # fmt: skip
             for e in range(c0, c1):
                 e0 = e * U
-                # events of the env: swept collisions, arrivals, the envelope
-                sl = slice(e0, e0 + U)
-                collisions_k(
-                    m, st.x_prev[sl, 0:3], st.x[sl, 0:3], st.live[sl], cp.dmin,
-                    cp.uav_collisions, st.col_kind[sl], st.col_other[sl], st.col_t[sl],
-                    st.col_p[sl],
-                )  # fmt: skip
+                # events of the env: collisions, arrivals, the envelope
                 t_env = st.steps[e] * dt
                 for u in range(U):
                     i = e0 + u
@@ -704,8 +708,11 @@ def _run_envs(
                         dryden_advance_k(wst, i, noise[i, pos[i]])
                         pos[i] += 1
                     dryden_wind_out_k(dp, wst, i, st.wind_n[i])
-                search = st.steps[e] % cp.g_every == 0  # a guidance step next
-                _sense_envs(e, e + 1, cp, m, box, gks, st, sens, search)
+            # the sensors of the chunk's envs, searching where a guidance step is next
+            _sense_envs(c0, c1, cp, m, box, gks, st, sens, False, True)
+            for e in range(c0, c1):  # the clearance margins at the sensed state
+                e0 = e * U
+                sl = slice(e0, e0 + U)
                 for u in range(U):
                     i = e0 + u
                     st.acc_crashed[i] = st.acc_crashed[i] or st.crashed_now[i]

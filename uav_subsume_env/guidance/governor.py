@@ -178,6 +178,13 @@ def governor_step_k(
     envs and substep: an out-of-line call copies every array of its NamedTuple
     arguments (~9 machine words each), which per aircraft cost more than the work.
     """
+    # the §6.8 filters' step coefficients: the same for every aircraft of the call
+    coef_mu = filter_coefficients_k(
+        gvp.mu_filter_omega, dt, gvp.filter_zeta, gvp.filter_semi_implicit
+    )
+    coef_w = filter_coefficients_k(
+        gvp.w_dot_filter_omega, dt, gvp.filter_zeta, gvp.filter_semi_implicit
+    )
     for i in range(i0, i1):
         Va, x_w_n, q_nd = Va_rows[i], x_w_n_rows[i], q_nd_rows[i]
         w_nd_d, w_nd_d_dot = w_nd_d_rows[i], w_nd_d_dot_rows[i]
@@ -258,11 +265,8 @@ def governor_step_k(
         mu = _clip(math.atan2(fy, -fz), -gvp.mu_max, gvp.mu_max)
         if math.sqrt(f0 * f0 + f1 * f1 + f2 * f2) < gvp.f_min:
             mu = gs.mu_cmd[i]
-        coef = filter_coefficients_k(
-            gvp.mu_filter_omega, dt, gvp.filter_zeta, gvp.filter_semi_implicit
-        )
         mu_f, mu_dot = filter_update(
-            gs.mu_x[i, 0], gs.mu_x_dot[i, 0], mu, gs.mu_init[i], coef
+            gs.mu_x[i, 0], gs.mu_x_dot[i, 0], mu, gs.mu_init[i], coef_mu
         )  # §6.8, omega_f = 5
         gs.mu_x[i, 0], gs.mu_x_dot[i, 0] = mu_f, mu_dot
         gs.mu_init[i] = False
@@ -290,11 +294,8 @@ def governor_step_k(
         w_nr_r[0] = (x0 * wn0 + x1 * wn1) + x2 * wn2
         w_nr_r[1] = (yr0 * wn0 + yr1 * wn1) + yr2 * wn2
         w_nr_r[2] = (zr0 * wn0 + zr1 * wn1) + zr2 * wn2
-        coef = filter_coefficients_k(
-            gvp.w_dot_filter_omega, dt, gvp.filter_zeta, gvp.filter_semi_implicit
-        )
         w_x_dot = gs.w_x_dot[i]
-        filter_step_k(gs.w_x[i], w_x_dot, gs.w_init[i], w_nr_r, coef)
+        filter_step_k(gs.w_x[i], w_x_dot, gs.w_init[i], w_nr_r, coef_w)
         gs.w_init[i] = False
         for k in range(3):
             ref.w_nr_r_dot[i, k] = _clip(w_x_dot[k], -gvp.w_dot_max, gvp.w_dot_max)

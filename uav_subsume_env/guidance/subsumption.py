@@ -840,15 +840,15 @@ def guidance_step_k(
     Writes every field of ``out`` at rows i.
     """
     compose_k(gp, codes, slots, sens, i0, i1, U, dt, gs, residuals, ul, out)
+    coef = filter_coefficients_k(  # the same for every aircraft of the call
+        gp.w_dot_filter_omega, dt, gp.filter_zeta, gp.filter_semi_implicit
+    )
     for i in range(i0, i1):
         Vd_i = Vd_rows[i]
         q_nd = out.q_nd[i]
         init = gs.w_init[i]
         if not init:
             quat_make_continuous_k(q_nd, gs.q_prev[i], q_nd)  # PHYSICS §1.2
-        coef = filter_coefficients_k(
-            gp.w_dot_filter_omega, dt, gp.filter_zeta, gp.filter_semi_implicit
-        )
         w_x_dot = gs.w_x_dot[i]
         filter_step_k(gs.w_x[i], w_x_dot, init, out.w_nd_d[i], coef)  # §6.8
         gs.w_init[i] = False

@@ -43,7 +43,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uav_subsume_env._jit import kernel
+from uav_subsume_env._jit import kernel, kernel_inline
 
 __all__ = [
     "COLLISION_NONE",
@@ -84,6 +84,7 @@ __all__ = [
     "swept_pair_k",
     "swept_uav_k",
     "collisions_k",
+    "collisions_envs_k",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -1212,7 +1213,7 @@ def _circle_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
     return dx * dx + dy * dy <= (m.circle[b, 2] + r) * (m.circle[b, 2] + r)
 
 
-@kernel
+@kernel_inline
 def detect_k(m, box, p_n, x_w_n, v_n, Va, index, p_o_n, p_o_dot_n, distance):
     """Buildings in the detection box of one aircraft (§6.4), the K closest first.
 
@@ -1444,7 +1445,7 @@ def _earlier(t, c, b, bt, bc, bb):
     return t < bt or (t == bt and (c < bc or (c == bc and b < bb)))
 
 
-@kernel
+@kernel_inline
 def swept_buildings_k(m, p0_n, p1_n):
     """First building entry of the point segment p0 -> p1: ``(t, index)``.
 
@@ -1590,7 +1591,7 @@ def swept_uav_k(p0_n, p1_n, alive, i, dmin):
     return bt, bj
 
 
-@kernel
+@kernel_inline
 def collisions_k(m, p0_n, p1_n, alive, dmin, uavs, kind, other, t, p_hit_n):
     """First collision of each aircraft of one env within a substep.
 
@@ -1642,6 +1643,22 @@ def collisions_k(m, p0_n, p1_n, alive, dmin, uavs, kind, other, t, p_hit_n):
         tt = tk if tk < math.inf else 1.0
         for a in range(3):
             p_hit_n[u, a] = p0_n[u, a] + tt * (p1_n[u, a] - p0_n[u, a])
+
+
+@kernel
+def collisions_envs_k(
+    m, e_start, e_stop, U, p0_n, p1_n, alive, dmin, uavs, kind, other, t, p_hit_n
+):  # fmt: skip
+    """:func:`collisions_k` of envs [e_start, e_stop), each of U aircraft: rows
+    ``e U .. (e + 1) U`` of the n-first arrays (p0_n, p1_n (n, 3) or views; alive,
+    kind, other, t (n,); p_hit_n (n, 3)). One out-of-line call for many envs (the map's
+    arrays are passed once, not once per env)."""
+    for e in range(e_start, e_stop):
+        sl = slice(e * U, (e + 1) * U)
+        collisions_k(
+            m, p0_n[sl], p1_n[sl], alive[sl], dmin, uavs, kind[sl], other[sl], t[sl],
+            p_hit_n[sl],
+        )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------
