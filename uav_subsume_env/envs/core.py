@@ -875,6 +875,7 @@ class Simulator:
         #: every property describes the substep just done when it is called
         self.substep_hook: Any = None
         self._entry: Any = None  # see _driver
+        self._last_margins: tuple[Any, FloatArray] | None = None  # _margins_array
         _compile_ahead.start(self)  # cold cache: the guidance compiles alongside
 
     def __getstate__(self) -> dict[str, Any]:
@@ -1367,11 +1368,19 @@ class Simulator:
             st.acc_crashed.copy(), st.acc_arrived.copy(), st.acc_margin.copy()
         )
 
-    @staticmethod
-    def _margins_array(margins: Any) -> FloatArray:
-        """(3,) float64 margins for the driver (zeros: none), checked."""
+    def _margins_array(self, margins: Any) -> FloatArray:
+        """(3,) float64 margins for the driver (zeros: none), checked; the array of
+        the last call again for the same tuple (the engine passes one per step)."""
         if margins is None:
             return _NO_MARGINS
+        last = getattr(self, "_last_margins", None)  # (absent in older pickles)
+        if last is not None and last[0] is margins and isinstance(margins, tuple):
+            return last[1]
+        self._last_margins = (margins, self._checked_margins(margins))
+        return self._last_margins[1]
+
+    @staticmethod
+    def _checked_margins(margins: Any) -> FloatArray:
         try:
             marg = np.asarray([float(v) for v in margins], np.float64)
         except (TypeError, ValueError):

@@ -416,11 +416,12 @@ class Engine:
             )
         return q_nr, w_nr_r, Vd, act
 
-    def observe(self) -> NDArray:
+    def observe(self, baseline: tuple | None = None) -> NDArray:
         """(n, D) observations of every aircraft (finished ones frozen): one
-        compiled call (:class:`~.observation.ObservationBuilder`)."""
+        compiled call (:class:`~.observation.ObservationBuilder`); ``baseline``:
+        :meth:`_baseline` if the caller has it."""
         sim = self.sim
-        q_nr, w_nr, Vd, act = self._baseline()
+        q_nr, w_nr, Vd, act = self._baseline() if baseline is None else baseline
         a = sim.kernel_arrays()
         ks = sim.guidance.kstate
         f = np.ascontiguousarray
@@ -519,9 +520,10 @@ class Engine:
             self._outcome_entry = entry_point(_step_outcome_k, args)
         self._outcome_entry(*args)
         events = StepEvents(ev[0], ev[1], ev[2], np.array(sim.collision_kind))
+        base = self._baseline()  # for the observations and the activity
         return StepResult(
-            self.observe() if observe else None, rew if reward else None,
-            terminated, truncated, events, self.activity(),
+            self.observe(base) if observe else None, rew if reward else None,
+            terminated, truncated, events, np.array(base[3], bool),
             terms if reward else None, clipped, live0,
         )  # fmt: skip
 
