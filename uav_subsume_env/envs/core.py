@@ -1249,6 +1249,8 @@ class Simulator:
             self.guidance.kstate,
             st,
             self._sens,
+            True,  # given, not left to their defaults: a call that omits
+            False,  # arguments takes the dispatcher's slow path (~3 ms here)
         )
 
     # ------------------------------------------------------------------ stepping
