@@ -6,7 +6,8 @@ env in one call: envs in parallel (threads over blocks of envs; the compiled ker
 release the GIL), and inside a thread chunks of ``_CHUNK`` envs, each chunk through
 its K substeps with one call of each per-aircraft kernel (guidance, governor,
 autopilot, RK4) for all the chunk's aircraft and the env-coupled parts (collisions,
-wind, sensing) env by env; envs share no mutable state, so the chunking changes no
+wind, sensing) env by env (the collisions and the sensing each in one call that loops
+over the chunk's envs); envs share no mutable state, so the chunking changes no
 result. Each substep per aircraft (ARCHITECTURE.md "One env step, as data")::
 
     sensors   (from the end of the previous substep / reset, see below)
