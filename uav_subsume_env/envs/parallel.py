@@ -288,7 +288,6 @@ class UavSubsumeParallelEnv(EngineViews, ParallelEnv):
             )
         U = self.scenario.n_uavs
         adim = self.engine.action_dim
-        A = np.zeros((U, adim))
         live = set(self.agents)
         if actions.keys() == live:  # the usual case: one conversion for all
             try:
@@ -296,8 +295,12 @@ class UavSubsumeParallelEnv(EngineViews, ParallelEnv):
             except (TypeError, ValueError):
                 arr = None  # the per-agent loop below names the bad one
             if arr is not None and arr.shape == (len(actions), adim):
+                if len(actions) == U and list(actions) == self.possible_agents:
+                    return arr  # every agent, in order: the rows as they are
+                A = np.zeros((U, adim))
                 A[[self._index[a] for a in actions]] = arr
                 return A
+        A = np.zeros((U, adim))
         for agent, a in actions.items():
             i = self._check_agent(agent)
             if agent not in live:
