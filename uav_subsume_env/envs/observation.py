@@ -394,21 +394,21 @@ def _put3(out, i, c, a, scale):
 
 
 @kernel
-def observations_k(inp, U, M, dt, time_limit, work, out):
-    """Every aircraft's flat observation (the fields of :func:`make_layout`, in
-    order) into ``out`` (n, D) (float32 or float64: rounded once, from the float64
-    values). ``inp``: :class:`ObsInputs`; U UAVs per env; M neighbours (the m = min(M,
-    U - 1) nearest other live UAVs of the env, closest first, ties by index); dt the
-    physics step and time_limit the episode length [s]; ``work``: :class:`ObsWork`.
-    Returns the columns written per row (the layout's size when the two agree)."""
+def observations_k(e_start, e_stop, inp, U, M, dt, time_limit, work, out):
+    """The flat observation (the fields of :func:`make_layout`, in order) of every
+    aircraft of envs [e_start, e_stop) (rows ``e_start U .. e_stop U``) into ``out``
+    (n, D) (float32 or float64: rounded once, from the float64 values). ``inp``:
+    :class:`ObsInputs`; U UAVs per env; M neighbours (the m = min(M, U - 1) nearest
+    other live UAVs of the env, closest first, ties by index); dt the physics step and
+    time_limit the episode length [s]; ``work``: :class:`ObsWork`. Returns the columns
+    written per row (the layout's size when the two agree; 0 for no env)."""
     x, sens = inp.x, inp.sens
-    n = x.shape[0]
     K = sens.p_o_n.shape[1]
     W = inp.plan.shape[1]
     L = inp.activity.shape[1]
     m = min(M, U - 1) if U > 1 else 0
     c = 0
-    for i in range(n):
+    for i in range(e_start * U, e_stop * U):
         xi = x[i]
         p = xi[0:3]
         v_n = sens.v_n[i]
@@ -503,7 +503,8 @@ def observations_k(inp, U, M, dt, time_limit, work, out):
 
 class ObservationBuilder:
     """Builds the flat observations of every aircraft of a ``Simulator`` in one
-    compiled call (:func:`observations_k`); the compiled entry point is looked up
+    compiled call (:func:`observations_k`, over blocks of envs in the driver's
+    threads); the compiled entry point is looked up
     once per argument types (after a reset: the arrays may be new), not at each
     call (Numba's dispatcher would type ~30 arrays every time).
 
@@ -530,15 +531,22 @@ class ObservationBuilder:
 
     def __call__(self, inp: ObsInputs, dt: float, time_limit: float) -> NDArray:
         """(n, D) observations in ``dtype``."""
+        from uav_subsume_env.envs.core import _over_envs
+
         out = np.empty((self.n, self.layout.size), self.dtype)
         args = (inp, self.U, self.M, float(dt), float(time_limit), self.work, out)
-        if self._entry is None:
-            self._entry = entry_point(observations_k, args)
-        D = self._entry(*args)
-        if D != self.layout.size:  # the kernel and make_layout disagree: a bug here
-            raise RuntimeError(
-                f"observations_k wrote {D} columns, the layout has {self.layout.size}"
-            )
+        E = self.n // self.U
+        if self._entry is None:  # the first call: one thread, the layout checked
+            entry = entry_point(observations_k, (0, E, *args))
+            D = entry(0, E, *args)
+            if D != self.layout.size:  # the kernel and make_layout disagree: a bug
+                raise RuntimeError(
+                    f"observations_k wrote {D} columns, the layout has "
+                    f"{self.layout.size}"
+                )
+            self._entry = entry
+            return out
+        _over_envs(self._entry, E, *args)  # blocks of envs in threads, as the driver
         return out
 
 
