@@ -10,6 +10,7 @@ import pytest
 import scipy.linalg as sla
 import scipy.signal as ss
 
+from uav_subsume_env._random import bitgen_addresses
 from uav_subsume_env.dynamics.wind import (
     DRYDEN_BEARD_LIGHT_LOW,
     DRYDEN_OFF,
@@ -496,3 +497,23 @@ def test_reserve_beyond_the_block_grows_the_buffer_in_draw_order():
     a = np.array([big.step(0.01, h, V) for _ in range(40)])
     b = np.array([small.step(0.01, h, V) for _ in range(40)])
     np.testing.assert_array_equal(a, b)
+
+
+def test_replaced_streams_get_their_own_addresses():
+    """A reset that replaces some aircraft's generators (a respawn) updates their
+    rows of stream_addresses only, and the refill then draws from the new ones."""
+    n, h, V = 3, np.full(3, 40.0), np.full(3, 50.0)
+    wind = Wind(n, [10.0, 0.0, 0.0], DRYDEN_SIMULINK, _streams(8, n), block=4)
+    wind.reset(h, V)
+    before = wind.stream_addresses.copy()
+    new = np.random.default_rng(99)
+    mask = np.array([False, True, False])
+    wind.reset(h, V, mask=mask, rngs=[new])
+    addr = wind.stream_addresses
+    assert np.array_equal(addr[[0, 2]], before[[0, 2]])
+    assert tuple(addr[1]) == bitgen_addresses(new)
+    ref = np.random.default_rng(99)
+    ref.standard_normal(5)  # the reset's own draw of the new stream
+    wind.reserve(4)
+    p = wind.noise_pos[1]
+    np.testing.assert_array_equal(wind.noise[1, p : p + 4], ref.standard_normal((4, 5)))

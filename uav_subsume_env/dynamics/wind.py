@@ -1139,7 +1139,8 @@ class Wind:
                 )
             for i, g in zip(idx, rngs):
                 self._rngs[i] = g
-            self._addr = None  # new generators: new addresses
+                if self._addr is not None:  # new generators: their addresses
+                    self._addr[i] = bitgen_addresses(g)
         if not self._is_reset:
             if idx.size != n:
                 raise ValueError("the first reset must include every aircraft")

@@ -430,14 +430,16 @@ def _sensors(n: int, Kp: int) -> Sensors:
 
 
 @kernel
-def _sense_envs(e_start, e_stop, cp, m, box, gks, st, sens, search=True, due=False):
+def _sense_envs(e_start, e_stop, cp, m, box, gks, st, sens, search, due):
     """Sensors of the aircraft of envs [e_start, e_stop) at their current state (see
     the module docstring); search False: air data and the ground only, the building
     and UAV candidates held from the last search; due: search in the envs whose next
     substep is a guidance step (``steps % g_every == 0``) instead.
 
     The driver calls it once per chunk of envs: an out-of-line call passes every
-    array of its NamedTuple arguments (about a thousand machine words here)."""
+    array of its NamedTuple arguments (about a thousand machine words here). No
+    defaults: a call from Python that omits arguments takes Numba's slow dispatch
+    path (~3 ms for these)."""
     for e in range(e_start, e_stop):
         search_e = st.steps[e] % cp.g_every == 0 if due else search
         _sense_env(cp, m, box, gks, st, sens, e, search_e)
@@ -1250,8 +1252,8 @@ class Simulator:
             self.guidance.kstate,
             st,
             self._sens,
-            True,  # given, not left to their defaults: a call that omits
-            False,  # arguments takes the dispatcher's slow path (~3 ms here)
+            True,  # search every env
+            False,
         )
 
     # ------------------------------------------------------------------ stepping

@@ -432,10 +432,11 @@ class Engine:
         )  # fmt: skip
         return self._observer(inp, sim.dt, self.scenario.time_limit)
 
-    def activity(self) -> BoolArray:
+    def activity(self, baseline: tuple | None = None) -> BoolArray:
         """(n, L) layer activity of the last substep (False right after a start); a
-        copy."""
-        return np.array(self._baseline()[3], bool)
+        copy. ``baseline``: :meth:`_baseline` if the caller has it."""
+        base = self._baseline() if baseline is None else baseline
+        return np.array(base[3], bool)
 
     # ------------------------------------------------------------------ step
     def check_actions(self, actions: Any) -> FloatArray:
@@ -523,7 +524,7 @@ class Engine:
         base = self._baseline()  # for the observations and the activity
         return StepResult(
             self.observe(base) if observe else None, rew if reward else None,
-            terminated, truncated, events, np.array(base[3], bool),
+            terminated, truncated, events, self.activity(base),
             terms if reward else None, clipped, live0,
         )  # fmt: skip
 

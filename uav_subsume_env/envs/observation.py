@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from uav_subsume_env._jit import entry_point, kernel, kernel_inline
 from uav_subsume_env.dynamics.fixedwing import air_data_k, q_bw_k
+from uav_subsume_env.envs.core import _over_envs
 from uav_subsume_env.rotations import (
     quat_conjugate_k,
     quat_multiply_k,
@@ -531,8 +532,6 @@ class ObservationBuilder:
 
     def __call__(self, inp: ObsInputs, dt: float, time_limit: float) -> NDArray:
         """(n, D) observations in ``dtype``."""
-        from uav_subsume_env.envs.core import _over_envs
-
         out = np.empty((self.n, self.layout.size), self.dtype)
         args = (inp, self.U, self.M, float(dt), float(time_limit), self.work, out)
         E = self.n // self.U

@@ -82,7 +82,6 @@ __all__ = [
     "swept_ground_k",
     "swept_buildings_k",
     "swept_pair_k",
-    "swept_uav_k",
     "collisions_k",
     "collisions_envs_k",
 ]
@@ -1571,26 +1570,6 @@ def swept_pair_k(p0_n, p1_n, i, j, dmin):
     return math.inf
 
 
-@kernel
-def swept_uav_k(p0_n, p1_n, alive, i, dmin):
-    """First time in [0, 1] at which aircraft i comes closer than dmin to another.
-
-    ``p0_n``, ``p1_n``: (U, 3) positions of the env at the start and end of the
-    substep (linear relative motion, :func:`swept_pair_k`); ``alive`` (U,). Returns
-    ``(t, j)``, ``(inf, -1)`` if none (the lowest j on ties).
-    """
-    bt, bj = math.inf, -1
-    if not alive[i]:
-        return bt, bj
-    for j in range(p0_n.shape[0]):
-        if j == i or not alive[j]:
-            continue
-        t1 = swept_pair_k(p0_n, p1_n, i, j, dmin)
-        if t1 < bt:
-            bt, bj = t1, j
-    return bt, bj
-
-
 @kernel_inline
 def collisions_k(m, p0_n, p1_n, alive, dmin, uavs, kind, other, t, p_hit_n):
     """First collision of each aircraft of one env within a substep.
@@ -1598,9 +1577,8 @@ def collisions_k(m, p0_n, p1_n, alive, dmin, uavs, kind, other, t, p_hit_n):
     Aircraft are points for the ground and the buildings (swept segments
     ``p0_n[u] -> p1_n[u]``); UAV pairs collide when their centres come closer than
     ``dmin = 2 r_uav_collision`` (with ``uavs``; each pair is solved once,
-    :func:`swept_pair_k`, the lowest other index kept on ties as in
-    :func:`swept_uav_k`). The earliest event wins; on a tie ground, then buildings,
-    then UAVs.
+    :func:`swept_pair_k`, and an aircraft keeps the lowest other index on ties). The
+    earliest event wins; on a tie ground, then buildings, then UAVs.
 
     Args:
         m: ``MapArrays``; p0_n, p1_n: (U, 3); alive: (U,) bool (dead aircraft neither
@@ -1774,14 +1752,6 @@ def _min_uav_loop(p, alive, out):
     for e in range(p.shape[0]):
         for i in range(p.shape[1]):
             out[e, i] = min_uav_distance_k(p[e], alive[e], i)
-
-
-@kernel
-def _collisions_loop(m, p0, p1, alive, dmin, uavs, kind, other, t, p_hit):
-    for e in range(p0.shape[0]):
-        collisions_k(
-            m, p0[e], p1[e], alive[e], dmin, uavs, kind[e], other[e], t[e], p_hit[e]
-        )
 
 
 # --------------------------------------------------------------------------------------
@@ -2236,25 +2206,16 @@ class UrbanMap:
             raise ValueError(f"p_n has shape {p1.shape}, expected (..., 3)")
         lead = p1.shape[:-1]
         U = lead[-1] if lead else 1
-        env = (-1, U)
-        a0, a1 = _c(p0.reshape(*env, 3)), _c(p1.reshape(*env, 3))
-        al = _alive(alive, lead).reshape(env)
-        E = len(a0)
-        kind = np.empty((E, U), dtype=np.int8)
-        other = np.empty((E, U), dtype=np.int64)
-        t, hit = np.empty((E, U)), np.empty((E, U, 3))
-        _collisions_loop(
-            self._arrays,
-            a0,
-            a1,
-            al,
-            2.0 * float(r_uav_collision),
-            bool(uavs and p1.ndim >= 2),
-            kind,
-            other,
-            t,
-            hit,
-        )
+        a0, a1 = _c(p0.reshape(-1, 3)), _c(p1.reshape(-1, 3))  # env-major rows
+        al = _alive(alive, lead).reshape(-1)
+        n = len(a0)
+        kind = np.empty(n, dtype=np.int8)
+        other = np.empty(n, dtype=np.int64)
+        t, hit = np.empty(n), np.empty((n, 3))
+        collisions_envs_k(
+            self._arrays, 0, n // U, U, a0, a1, al, 2.0 * float(r_uav_collision),
+            bool(uavs and p1.ndim >= 2), kind, other, t, hit,
+        )  # fmt: skip
         return Collision(
             kind.reshape(lead),
             other.reshape(lead),
