@@ -36,18 +36,31 @@ def _sim() -> Simulator:
 _SIGNATURES = """
 import sys
 sys.path.insert(0, {tests!r})
+from numba.core import event
 from test_compile_ahead import _sim
 from uav_subsume_env.envs import _compile_ahead as ca
+
+stack = []
+class Nested(event.Listener):  # what compiles directly under the driver's compile
+    def on_start(self, ev):
+        name = ev.data["dispatcher"].py_func.__name__
+        if stack == ["_run_envs"]:
+            print("nested", name)
+        stack.append(name)
+    def on_end(self, ev):
+        stack.pop()
+event.register("numba:compile", Nested())
 sim = _sim()  # cold cache, compile-ahead off: the driver compiles every kernel here
 for k, sig in ca.signatures(sim):
-    print(k.py_func.__name__, len(k.signatures), sig in k.signatures)
+    print("job", k.py_func.__name__, sig in k.signatures)
 """
 
 
 def test_child_signatures_are_the_driver_signatures(tmp_path):
-    """On a cold cache with compile-ahead off the driver compiles its kernels in
-    this process, once each; the child's signatures are exactly those (read-only
-    flags included), so in a cold process the driver loads what the child wrote."""
+    """On a cold cache with compile-ahead off the driver compiles every kernel it
+    calls out of line, nested in its own compile; those are exactly the kernels of
+    :func:`signatures`, with exactly its types (read-only flags included), so in a
+    cold process the driver compiles nothing but itself once the jobs are done."""
     env = dict(
         os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"),
         UAV_SUBSUME_COMPILE_AHEAD="0",
@@ -58,11 +71,17 @@ def test_child_signatures_are_the_driver_signatures(tmp_path):
         check=True,
     ).stdout.split("\n")  # fmt: skip
     rows = [r.split() for r in out if r.strip()]
-    assert [r[0] for r in rows] == [
-        "guidance_step_k", "governor_step_k", "autopilot_step_k", "rk4_steps_k",
-        "collisions_envs_k",
+    jobs = [r[1:] for r in rows if r[0] == "job"]
+    nested = {r[1] for r in rows if r[0] == "nested"}
+    assert [j[0] for j in jobs] == [
+        "guidance_step_k", "governor_step_k", "collisions_envs_k", "autopilot_step_k",
+        "rk4_steps_k", "guidance_waypoint_k", "_out_of_envelope", "wall_clearance_k",
+        "min_uav_distance_k", "refill_streams_k", "dryden_update_k",
+        "dryden_advance_k", "dryden_wind_out_k",
     ]  # fmt: skip
-    assert all(r[1:] == ["1", "True"] for r in rows), rows
+    assert all(j[1] == "True" for j in jobs), jobs
+    assert nested and nested <= {j[0] for j in jobs}, nested
+    assert set(ca.CHILD_KERNELS) <= {j[0] for j in jobs}
 
 
 def test_child_entry_compiles_the_jobs_and_removes_its_file(tmp_path):

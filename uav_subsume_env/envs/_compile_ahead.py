@@ -1,16 +1,20 @@
-"""First use on a cold Numba cache: compile the guidance in a second process.
+"""First use on a cold Numba cache: compile half of the driver's kernels in a second
+process.
 
 A fresh checkout compiles the whole closed loop on its first ``Simulator`` step
-(about a minute on one core). The guidance, governor, autopilot, RK4 and collision
-kernels (about half of that) do not depend on anything the first ``reset``
-compiles, so when the guidance's cache is empty the first
-:class:`~uav_subsume_env.envs.core.Simulator` starts
-``python -m uav_subsume_env.envs._compile_ahead FILE``: a child process that compiles
-them for the driver's argument types (:func:`signatures`: Numba types of the very
-arrays the driver passes, read-only flags included, pickled to FILE) into the same
-on-disk cache while this process compiles the reset's kernels; the driver then loads
-them from the cache (:func:`wait` before compiling the driver). Results are the same
-either way (the same compiled code), only sooner.
+(about a minute and a half on one core). The kernels the driver calls out of line
+(:func:`signatures`) do not depend on anything the first ``reset`` compiles, so when
+the guidance's cache is empty the first :class:`~uav_subsume_env.envs.core.Simulator`
+starts ``python -m uav_subsume_env.envs._compile_ahead FILE``: a child process that
+compiles the largest of them (:data:`CHILD_KERNELS`: the guidance, the governor and
+the collisions, about 40 s here) for the driver's argument types (Numba types of the
+very arrays the driver passes, read-only flags included, pickled to FILE) into the
+same on-disk cache while this process compiles the reset's kernels. Before the driver
+compiles, :func:`wait` compiles the rest of them in this process (the autopilot, RK4,
+the turbulence and the event kernels, about 20 s) and then waits for the child; the
+driver then finds them all compiled or cached. Results are the same either way (the
+same compiled code), only sooner: the cold first step went from 79 s to ~57 s in
+one run on this machine (benchmarks/README.md).
 
 Off with ``UAV_SUBSUME_COMPILE_AHEAD=0``, with ``NUMBA_DISABLE_JIT=1``, on one core,
 and whenever the guidance kernel is already cached or compiled in this process.
@@ -25,7 +29,14 @@ import sys
 import tempfile
 from typing import Any
 
-__all__ = ["signatures", "start", "wait"]
+import numpy as np
+from numba.core import types
+
+__all__ = ["CHILD_KERNELS", "signatures", "start", "wait"]
+
+#: the kernels of :func:`signatures` the child compiles; :func:`wait` compiles the
+#: others here, after the reset's kernels (the two halves take about as long)
+CHILD_KERNELS = ("guidance_step_k", "governor_step_k", "collisions_envs_k")
 
 _CHILD: subprocess.Popen | None = None
 
@@ -43,18 +54,39 @@ def _cached(dispatcher: Any) -> bool:
 
 
 def signatures(sim: Any) -> list[tuple[Any, tuple]]:
-    """(kernel, Numba argument types) of the driver's guidance, governor, autopilot,
-    RK4 and collision calls in guidance mode, for ``sim``'s arrays (the expressions
-    of ``core._run_envs``; a mismatch only costs the child's work)."""
+    """(kernel, Numba argument types) of every kernel the driver calls out of line
+    in guidance mode, for ``sim``'s arrays (the expressions of ``core._run_envs``;
+    a mismatch only costs the work: ``tests/envs/test_compile_ahead.py`` checks
+    that the driver compiles nothing else). ``_sense_envs`` is not among them: the
+    reset compiles it; nor are the turbulence kernels before the first reset (it
+    makes ``sim.wind``)."""
     from uav_subsume_env.dynamics.autopilot import autopilot_step_k
     from uav_subsume_env.dynamics.fixedwing import rk4_steps_k
+    from uav_subsume_env.dynamics.wind import (
+        dryden_advance_k,
+        dryden_update_k,
+        dryden_wind_out_k,
+        refill_streams_k,
+    )
+    from uav_subsume_env.envs.core import _out_of_envelope
     from uav_subsume_env.guidance.governor import governor_step_k
-    from uav_subsume_env.guidance.subsumption import guidance_step_k
-    from uav_subsume_env.world.urban import collisions_envs_k
+    from uav_subsume_env.guidance.subsumption import (
+        guidance_step_k,
+        guidance_waypoint_k,
+    )
+    from uav_subsume_env.world.urban import (
+        collisions_envs_k,
+        min_uav_distance_k,
+        wall_clearance_k,
+    )
 
-    g, gv, ap, cp = sim.guidance, sim.governor, sim.autopilot, sim._cp
+    g, gv, ap, cp, w = sim.guidance, sim.governor, sim.autopilot, sim._cp, sim.wind
     st, sens, gout, ref, dt = sim._st, sim._sens, sim._gout, sim._ref, cp.dt
-    i = 0  # no rows: the types only (x[:, 0:3] is strided, as in the driver)
+    m = sim.world.arrays
+    i, f = 0, 0.0  # the types only
+    # x[:, 0:3] in the driver: strided ("A"; numpy calls one row C-contiguous)
+    xs = types.Array(types.float64, 2, "A")
+    x, x3 = st.x[i], st.x[i, 0:3]  # a row, and a row's first three (1-D C)
     calls = [
         (guidance_step_k, (
             g.params, g.codes, g.slots, sens, i, i, cp.n_uavs, dt, g.kstate,
@@ -64,6 +96,10 @@ def signatures(sim: Any) -> list[tuple[Any, tuple]]:
             gv.params, gv.kstate, i, i, dt, sens.Va, sens.x_w_n, gout.q_nd,
             gout.w_nd_d, gout.w_nd_d_dot, ref,
         )),
+        (collisions_envs_k, (
+            m, i, i, cp.n_uavs, xs, xs, st.live, cp.dmin, cp.uav_collisions,
+            st.col_kind, st.col_other, st.col_t, st.col_p,
+        )),
         (autopilot_step_k, (
             ap.params, ap.state, i, i, st.x, st.wind_n, ref.q_nr, ref.w_nr_r,
             ref.w_nr_r_dot, gout.Vd, st.zero1, dt, st.delta_cmd,
@@ -72,13 +108,24 @@ def signatures(sim: Any) -> list[tuple[Any, tuple]]:
             sim._af, i, i, st.live, st.x_prev, st.delta_cmd, st.wind_n, st.zero3, dt,
             st.rk4_work, st.x,
         )),
-        (collisions_envs_k, (
-            sim.world.arrays, i, i, cp.n_uavs, st.x_prev[:, 0:3], st.x[:, 0:3],
-            st.live, cp.dmin, cp.uav_collisions, st.col_kind, st.col_other, st.col_t,
-            st.col_p,
-        )),
+        (guidance_waypoint_k, (g.kstate, i, i, sens.p_n, gout)),
+        (_out_of_envelope, (cp, x)),
+        (wall_clearance_k, (m, x3)),
+        (min_uav_distance_k, (xs, st.alive[0:0], i)),
     ]  # fmt: skip
-    return [(k, tuple(k.typeof_pyval(a) for a in args)) for k, args in calls]
+    if w is not None:
+        addr = np.zeros((0, 3), np.int64)  # as Wind.stream_addresses
+        noise, noise_row = np.zeros((0, 0, 5)), np.zeros(5)  # Wind.noise, noise[i, j]
+        calls += [
+            (refill_streams_k, (addr, noise, w.noise_pos, i, i, i)),
+            (dryden_update_k, (w.kernel_params, w.state, i, dt, f, f)),
+            (dryden_advance_k, (w.state, i, noise_row)),
+            (dryden_wind_out_k, (w.kernel_params, w.state, i, st.wind_n[i])),
+        ]
+    return [
+        (k, tuple(a if isinstance(a, types.Type) else k.typeof_pyval(a) for a in args))
+        for k, args in calls
+    ]
 
 
 def start(sim: Any) -> None:
@@ -93,7 +140,9 @@ def start(sim: Any) -> None:
     if _cached(guidance_step_k):
         return
     jobs = [
-        (k.py_func.__module__, k.py_func.__name__, sig) for k, sig in signatures(sim)
+        (k.py_func.__module__, k.py_func.__name__, sig)
+        for k, sig in signatures(sim)
+        if k.py_func.__name__ in CHILD_KERNELS
     ]
     fd, path = tempfile.mkstemp(prefix="uav_subsume_compile_", suffix=".pkl")
     with os.fdopen(fd, "wb") as f:
@@ -105,11 +154,17 @@ def start(sim: Any) -> None:
     )
 
 
-def wait(timeout: float = 600.0) -> None:
-    """Wait for the child, if one runs (the driver compiles after it)."""
+def wait(sim: Any = None, timeout: float = 600.0) -> None:
+    """If a child runs: compile the kernels of :func:`signatures` it leaves to this
+    process (for ``sim``'s arrays, after its first reset), then wait for it (the
+    driver compiles after it)."""
     global _CHILD
     if _CHILD is None:
         return
+    if sim is not None:
+        for k, sig in signatures(sim):
+            if k.py_func.__name__ not in CHILD_KERNELS:
+                k.compile(sig)
     try:
         _CHILD.wait(timeout)
     except subprocess.TimeoutExpired:

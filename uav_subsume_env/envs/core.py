@@ -712,7 +712,10 @@ def _run_envs(
                         pos[i] += 1
                     dryden_wind_out_k(dp, wst, i, st.wind_n[i])
             # the sensors of the chunk's envs, searching where a guidance step is next
-            _sense_envs(c0, c1, cp, m, box, gks, st, sens, False, True)
+            # (bool(): flags typed as plain bool, as in reset's call from Python, so
+            # both use one compiled _sense_envs; literals compiled a second, 9 s)
+            hold, due_steps = bool(False), bool(True)  # noqa: UP018
+            _sense_envs(c0, c1, cp, m, box, gks, st, sens, hold, due_steps)
             for e in range(c0, c1):  # the clearance margins at the sensed state
                 e0 = e * U
                 sl = slice(e0, e0 + U)
@@ -1405,7 +1408,7 @@ class Simulator:
         compiled entry point of the same overload directly.
         """
         if self._entry is None:
-            _compile_ahead.wait()  # its kernels then load from the cache
+            _compile_ahead.wait(self)  # the driver's kernels: compiled or cached
             self._entry = entry_point(_run_envs, (0, 1, *args))
         return self._entry
 
