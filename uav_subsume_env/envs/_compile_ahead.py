@@ -36,7 +36,9 @@ __all__ = ["CHILD_KERNELS", "signatures", "start", "wait"]
 
 #: the kernels of :func:`signatures` the child compiles; :func:`wait` compiles the
 #: others here, after the reset's kernels (the two halves take about as long)
-CHILD_KERNELS = ("guidance_step_k", "governor_step_k", "collisions_envs_k")
+CHILD_KERNELS = (
+    "guidance_step_k", "governor_step_k", "collisions_envs_k", "wall_clearance_k",
+)  # fmt: skip
 
 _CHILD: subprocess.Popen | None = None
 
