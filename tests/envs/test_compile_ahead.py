@@ -75,8 +75,8 @@ def test_child_signatures_are_the_driver_signatures(tmp_path):
     nested = {r[1] for r in rows if r[0] == "nested"}
     assert [j[0] for j in jobs] == [
         "guidance_step_k", "governor_step_k", "collisions_envs_k", "autopilot_step_k",
-        "rk4_steps_k", "guidance_waypoint_k", "_out_of_envelope", "wall_clearance_k",
-        "min_uav_distance_k", "refill_streams_k", "dryden_update_k",
+        "rk4_steps_k", "guidance_waypoint_k", "wall_clearance_k", "min_uav_distance_k",
+        "refill_streams_k", "dryden_update_k",
         "dryden_advance_k", "dryden_wind_out_k",
     ]  # fmt: skip
     assert all(j[1] == "True" for j in jobs), jobs

@@ -70,7 +70,6 @@ def signatures(sim: Any) -> list[tuple[Any, tuple]]:
         dryden_wind_out_k,
         refill_streams_k,
     )
-    from uav_subsume_env.envs.core import _out_of_envelope
     from uav_subsume_env.guidance.governor import governor_step_k
     from uav_subsume_env.guidance.subsumption import (
         guidance_step_k,
@@ -88,7 +87,7 @@ def signatures(sim: Any) -> list[tuple[Any, tuple]]:
     i, f = 0, 0.0  # the types only
     # x[:, 0:3] in the driver: strided ("A"; numpy calls one row C-contiguous)
     xs = types.Array(types.float64, 2, "A")
-    x, x3 = st.x[i], st.x[i, 0:3]  # a row, and a row's first three (1-D C)
+    x3 = st.x[i, 0:3]  # a row's first three (1-D C)
     calls = [
         (guidance_step_k, (
             g.params, g.codes, g.slots, sens, i, i, cp.n_uavs, dt, g.kstate,
@@ -111,7 +110,6 @@ def signatures(sim: Any) -> list[tuple[Any, tuple]]:
             st.rk4_work, st.x,
         )),
         (guidance_waypoint_k, (g.kstate, i, i, sens.p_n, gout)),
-        (_out_of_envelope, (cp, x)),
         (wall_clearance_k, (m, x3)),
         (min_uav_distance_k, (xs, st.alive[0:0], i)),
     ]  # fmt: skip

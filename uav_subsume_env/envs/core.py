@@ -557,9 +557,10 @@ def _sense_env(cp, m, box, gks, st, sens, e, search):
                 sens.in_box[i, slot] = True
 
 
-@kernel
+@kernel_inline
 def _out_of_envelope(cp, x):
-    """A non-finite state, |v_b| > v_max or |w_nb_b| > w_max."""
+    """A non-finite state, |v_b| > v_max or |w_nb_b| > w_max (inlined into the
+    driver: nothing to compile apart)."""
     for k in range(13):
         if not math.isfinite(x[k]):
             return True
