@@ -104,7 +104,10 @@ def test_ring_search_is_the_full_search(name):
             m.grid_origin + g * rng.integers(-3, 30, (200, 2)),
         ]
     )
-    heights = (-1.0, 25.0, 70.0, 100.0, 500.0)
+    # the highest roof and just under it: the early exit above every roof
+    assert m.top_max == m.tops.max()
+    top = m.top_max
+    heights = (-1.0, 25.0, 70.0, 100.0, 500.0, top, np.nextafter(top, -np.inf))
     for qN, qE in pts:
         for h in heights:
             assert _ring_wall(m, qN, qE, h) == _brute_wall(m, qN, qE, h)

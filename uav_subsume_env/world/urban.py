@@ -570,6 +570,7 @@ class MapArrays(NamedTuple):
     cell_items: IntArray  # (sum of cell counts,) building indices
     b_cells: IntArray  # (B, 4) [i0, j0, i1, j1]
     cell_top: FloatArray  # (grid_nN * grid_nE,) highest roof listed in the cell (-inf)
+    top_max: float  # highest roof of the map, m (-inf without buildings)
 
 
 def _grid_geometry(bbox: FloatArray) -> tuple[FloatArray, float, int, int]:
@@ -694,6 +695,7 @@ def _pack(buildings: Sequence[Building], ground: HeightField | None) -> MapArray
         cell_items=_frozen(items, np.int64),
         b_cells=_frozen(b_cells, np.int64),
         cell_top=_frozen(cell_top),
+        top_max=float(tops.max()) if B else -math.inf,
     )
 
 
@@ -1030,8 +1032,8 @@ def _nearest_wall(m, qN, qE, h_min):
     """
     best, bb, be, bt = math.inf, -1, -1, 0.0
     circ = False
-    if m.n_buildings == 0:
-        return best, bb, be, bt
+    if not (m.top_max > h_min):  # no roof above h_min (or no buildings): none counts
+        return best, bb, be, bt  # (the rings would visit every cell to find that)
     ci, cj, r = _ring_start(m, qN, qE)
     while True:
         for i in range(max(ci - r, 0), min(ci + r, m.grid_nN - 1) + 1):
