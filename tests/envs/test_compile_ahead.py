@@ -76,8 +76,7 @@ def test_child_signatures_are_the_driver_signatures(tmp_path):
     assert [j[0] for j in jobs] == [
         "guidance_step_k", "governor_step_k", "collisions_envs_k", "autopilot_step_k",
         "rk4_steps_k", "guidance_waypoint_k", "wall_clearance_k", "min_uav_distance_k",
-        "refill_streams_k", "dryden_update_k",
-        "dryden_advance_k", "dryden_wind_out_k",
+        "refill_streams_k", "dryden_update_k", "dryden_advance_k", "dryden_wind_out_k",
     ]  # fmt: skip
     assert all(j[1] == "True" for j in jobs), jobs
     assert nested and nested <= {j[0] for j in jobs}, nested
@@ -113,5 +112,8 @@ def test_started_only_when_needed(monkeypatch):
         assert child is None
         return
     assert child is not None
-    ca.wait()
+    ca.wait(sim)  # the half left to this process, then the child
     assert child.returncode == 0 and ca._CHILD is None
+    for k, sig in ca.signatures(sim):
+        if k.py_func.__name__ not in ca.CHILD_KERNELS:
+            assert sig in k.signatures, k.py_func.__name__

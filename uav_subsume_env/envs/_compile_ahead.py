@@ -6,15 +6,16 @@ A fresh checkout compiles the whole closed loop on its first ``Simulator`` step
 (:func:`signatures`) do not depend on anything the first ``reset`` compiles, so when
 the guidance's cache is empty the first :class:`~uav_subsume_env.envs.core.Simulator`
 starts ``python -m uav_subsume_env.envs._compile_ahead FILE``: a child process that
-compiles the largest of them (:data:`CHILD_KERNELS`: the guidance, the governor and
-the collisions, about 40 s here) for the driver's argument types (Numba types of the
-very arrays the driver passes, read-only flags included, pickled to FILE) into the
-same on-disk cache while this process compiles the reset's kernels. Before the driver
-compiles, :func:`wait` compiles the rest of them in this process (the autopilot, RK4,
-the turbulence and the event kernels, about 20 s) and then waits for the child; the
-driver then finds them all compiled or cached. Results are the same either way (the
-same compiled code), only sooner: the cold first step went from 79 s to ~57 s in
-one run on this machine (benchmarks/README.md).
+compiles the largest of them (:data:`CHILD_KERNELS`: the guidance, the governor, the
+collisions and the wall clearance, ~45 s here) for the driver's argument types (Numba
+types of the very arrays the driver passes, read-only flags included, pickled to
+FILE) into the same on-disk cache while this process compiles the reset's kernels.
+Before the driver compiles, :func:`wait` compiles the rest of them in this process
+(the autopilot, RK4, the turbulence and the event kernels, ~15 s) and then waits for
+the child; the driver then finds them all compiled or cached. Results are the same
+either way (the same compiled code), only sooner: the cold first step took 47-56 s
+instead of 65-85 s in alternated runs on this machine (benchmarks/README.md, "Eighth
+pass").
 
 Off with ``UAV_SUBSUME_COMPILE_AHEAD=0``, with ``NUMBA_DISABLE_JIT=1``, on one core,
 and whenever the guidance kernel is already cached or compiled in this process.
@@ -161,15 +162,17 @@ def wait(sim: Any = None, timeout: float = 600.0) -> None:
     global _CHILD
     if _CHILD is None:
         return
-    if sim is not None:
-        for k, sig in signatures(sim):
-            if k.py_func.__name__ not in CHILD_KERNELS:
-                k.compile(sig)
     try:
-        _CHILD.wait(timeout)
-    except subprocess.TimeoutExpired:
-        _CHILD.kill()
-    _CHILD = None
+        if sim is not None:
+            for k, sig in signatures(sim):
+                if k.py_func.__name__ not in CHILD_KERNELS:
+                    k.compile(sig)
+    finally:  # the child is waited for (or killed) even if a compile here fails
+        try:
+            _CHILD.wait(timeout)
+        except subprocess.TimeoutExpired:
+            _CHILD.kill()
+        _CHILD = None
 
 
 def _compile(path: str) -> None:
