@@ -63,7 +63,7 @@ def _brute_3d(m, p):
 
 @njit(cache=False)
 def _ring_wall(m, qN, qE, h_min):
-    d2, b, e, _ = _nearest_wall(m, qN, qE, h_min)
+    d2, b, e, _ = _nearest_wall(m, qN, qE, h_min, math.inf)
     return d2, b, e
 
 
@@ -118,8 +118,41 @@ def test_ring_search_is_the_full_search(name):
     for k in range(50):
         d2, _, _ = _brute_wall(m, p[k, 0], p[k, 1], 40.0)
         ref = math.sqrt(d2)
-        got = wall_clearance_k(m, p[k])
+        got = wall_clearance_k(m, p[k], math.inf)
         assert abs(got) == ref
+
+
+@pytest.mark.parametrize("name", ["paper", "city", "mixed"])
+def test_wall_clearance_within_a_bound_is_exact_for_the_margin(name):
+    """The reward's margin term max(0, 1 - d / d_max) needs the wall only within
+    d_max: the bounded query gives the exact clearance where it is below d_max
+    (inside buildings too, where it is negative) and at least d_max elsewhere."""
+    w = _maps()[name]
+    m = w.arrays
+    b = w.bounds()
+    rng = np.random.default_rng(11)
+    lo, hi = b[0] - 100.0, b[1] + 100.0
+    n = 2000
+    p = np.column_stack(
+        [rng.uniform(lo[0], hi[0], n), rng.uniform(lo[1], hi[1], n),
+         -rng.uniform(0.0, 1.2 * m.top_max, n)]
+    )  # fmt: skip
+    inside = np.array([m.bbox[k % m.n_buildings] for k in range(50)])
+    centres = 0.5 * (inside[:, 0:2] + inside[:, 2:4])  # in or near each footprint
+    p = np.vstack([p, np.column_stack([centres, np.full(50, -20.0)])])
+    n_near = n_in = 0
+    for q in p:
+        exact = wall_clearance_k(m, q, math.inf)
+        for d_max in (5.0, 20.0, 60.0, 150.0):
+            got = wall_clearance_k(m, q, d_max)
+            if exact < d_max:
+                assert got == exact
+                n_near += 1
+                n_in += exact < 0
+            else:
+                assert got >= d_max
+            assert max(0.0, 1.0 - got / d_max) == max(0.0, 1.0 - exact / d_max)
+    assert n_near > 100 and n_in > 0
 
 
 def test_bbox_helper_is_a_lower_bound():

@@ -111,7 +111,7 @@ def signatures(sim: Any) -> list[tuple[Any, tuple]]:
             st.rk4_work, st.x,
         )),
         (guidance_waypoint_k, (g.kstate, i, i, sens.p_n, gout)),
-        (wall_clearance_k, (m, x3)),
+        (wall_clearance_k, (m, x3, f)),
         (min_uav_distance_k, (xs, st.alive[0:0], i)),
     ]  # fmt: skip
     if w is not None:

@@ -725,7 +725,8 @@ def _run_envs(
                     st.acc_crashed[i] = st.acc_crashed[i] or st.crashed_now[i]
                     st.acc_arrived[i] = st.acc_arrived[i] or st.arrived_now[i]
                     if margins[0] > 0.0 and (st.alive[i] or st.crashed_now[i]):
-                        wall = wall_clearance_k(m, st.x[i, 0:3])
+                        # (sought within the margin: beyond it the term is 0)
+                        wall = wall_clearance_k(m, st.x[i, 0:3], margins[0])
                         if not math.isfinite(wall):
                             wall = math.inf
                         d_uav = min_uav_distance_k(st.x[sl, 0:3], st.alive[sl], u)

@@ -1022,13 +1022,18 @@ def _ring_done(m, qN, qE, ci, cj, r, best_d2):
 
 
 @kernel
-def _nearest_wall(m, qN, qE, h_min):
-    """Closest wall over the buildings whose roof is above ``h_min``.
+def _nearest_wall(m, qN, qE, h_min, d2_max):
+    """Closest wall over the buildings whose roof is above ``h_min``, sought within
+    the squared horizontal distance ``d2_max`` (``math.inf``: everywhere).
 
     Returns (d2, b, e, t): squared horizontal distance (inf if none), building (-1),
     edge (-1 for a circle) and the edge parameter. On ties, polygons come before
     circles, then the lower index (building, then edge) wins (the order of the numpy
     engine's argmin over [all edges, all circles]), whatever the visiting order.
+    Exact when the closest wall is within ``d2_max``: pruning and rings use
+    ``min(best, d2_max)``, which is ``best`` from the moment that wall is found, and
+    nothing pruned before could come as close or tie; otherwise ``d2 > d2_max``
+    (some farther wall, or inf).
     """
     best, bb, be, bt = math.inf, -1, -1, 0.0
     circ = False
@@ -1046,7 +1051,8 @@ def _nearest_wall(m, qN, qE, h_min):
                     b = m.cell_items[s]
                     if not (m.tops[b] > h_min):
                         continue
-                    if _bbox_d2(m, b, qN, qE) > best * (1.0 + 1e-8) + 1e-9:
+                    lim = min(best, d2_max)
+                    if _bbox_d2(m, b, qN, qE) > lim * (1.0 + 1e-8) + 1e-9:
                         continue  # cannot come closer, nor tie
                     if m.is_circle[b]:
                         rN = qN - m.circle[b, 0]
@@ -1062,7 +1068,7 @@ def _nearest_wall(m, qN, qE, h_min):
                                 d2 == best and (circ or b < bb or (b == bb and e < be))
                             ):
                                 best, bb, be, bt, circ = d2, b, e, t, False
-        if _ring_done(m, qN, qE, ci, cj, r, best):
+        if _ring_done(m, qN, qE, ci, cj, r, min(best, d2_max)):
             break
         r += 1
     return best, bb, be, bt
@@ -1085,7 +1091,7 @@ def closest_building_k(m, p_n, v_n, roof_margin, p_o_n, p_o_dot_n):
     if m.n_buildings == 0:
         return math.inf, -1
     qN, qE = p_n[0], p_n[1]
-    d2, b, e, t = _nearest_wall(m, qN, qE, -p_n[2] - roof_margin)
+    d2, b, e, t = _nearest_wall(m, qN, qE, -p_n[2] - roof_margin, math.inf)
     d = math.sqrt(d2)
     if not d < math.inf:
         return math.inf, -1
@@ -1157,16 +1163,22 @@ def building_distance_3d_k(m, p_n):
 
 
 @kernel
-def wall_clearance_k(m, p_n):
+def wall_clearance_k(m, p_n, d_max):
     """PHYSICS.md §7.3: horizontal distance to the closest wall rising above ``p_n``.
 
     Negative (minus that distance) inside a building; inf when no roof is above.
+    Outside buildings the wall is sought within ``d_max`` [m] only (``math.inf``:
+    everywhere): exact when it is closer than ``d_max``, else some value >= ``d_max``
+    (the bound has a relative slack of 1e-12, more than the rounding of its square),
+    so that a margin ``max(0, 1 - d / d_max)`` is exact either way.
     """
     if m.n_buildings == 0:
         return math.inf
-    d2, _, _, _ = _nearest_wall(m, p_n[0], p_n[1], -p_n[2] - 0.0)
+    inside = inside_building_k(m, p_n)
+    d2_max = math.inf if inside else d_max * d_max * (1.0 + 1e-12)
+    d2, _, _, _ = _nearest_wall(m, p_n[0], p_n[1], -p_n[2] - 0.0, d2_max)
     d = math.sqrt(d2)
-    return -d if inside_building_k(m, p_n) else d
+    return -d if inside else d
 
 
 # --------------------------------------------------------------------------------------
@@ -1712,7 +1724,7 @@ def _distance_3d_loop(m, p, dist, index):
 @kernel
 def _wall_clearance_loop(m, p, out):
     for k in range(p.shape[0]):
-        out[k] = wall_clearance_k(m, p[k])
+        out[k] = wall_clearance_k(m, p[k], math.inf)
 
 
 @kernel
