@@ -60,7 +60,9 @@ def test_child_signatures_are_the_driver_signatures(tmp_path):
     """On a cold cache with compile-ahead off the driver compiles every kernel it
     calls out of line, nested in its own compile; those are exactly the kernels of
     :func:`signatures`, with exactly its types (read-only flags included), so in a
-    cold process the driver compiles nothing but itself once the jobs are done."""
+    cold process the driver compiles nothing but itself once the jobs are done. (A
+    second copy of the reset's ``_sense_envs``, as literal-typed flags once made,
+    would show here as a nested compile outside the jobs.)"""
     env = dict(
         os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"),
         UAV_SUBSUME_COMPILE_AHEAD="0",
@@ -112,8 +114,23 @@ def test_started_only_when_needed(monkeypatch):
         assert child is None
         return
     assert child is not None
+    compiled = []  # what wait() compiles here (spies on the kernels' compile)
+
+    class Spy:
+        def __init__(self, k):
+            self.k, self.py_func = k, k.py_func
+
+        def compile(self, sig):
+            compiled.append(self.py_func.__name__)
+            return self.k.compile(sig)
+
+    real = ca.signatures
+    monkeypatch.setattr(ca, "signatures", lambda s: [(Spy(k), g) for k, g in real(s)])
     ca.wait(sim)  # the half left to this process, then the child
     assert child.returncode == 0 and ca._CHILD is None
-    for k, sig in ca.signatures(sim):
+    here = [k.py_func.__name__ for k, _ in real(sim)]
+    assert compiled == [n for n in here if n not in ca.CHILD_KERNELS]
+    assert compiled and not set(compiled) & set(ca.CHILD_KERNELS)
+    for k, sig in real(sim):
         if k.py_func.__name__ not in ca.CHILD_KERNELS:
             assert sig in k.signatures, k.py_func.__name__

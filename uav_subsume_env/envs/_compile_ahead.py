@@ -155,7 +155,7 @@ def start(sim: Any) -> None:
     )
 
 
-def wait(sim: Any = None, timeout: float = 600.0) -> None:
+def wait(sim: Any, timeout: float = 600.0) -> None:
     """If a child runs: compile the kernels of :func:`signatures` it leaves to this
     process (for ``sim``'s arrays, after its first reset), then wait for it (the
     driver compiles after it)."""
@@ -163,10 +163,9 @@ def wait(sim: Any = None, timeout: float = 600.0) -> None:
     if _CHILD is None:
         return
     try:
-        if sim is not None:
-            for k, sig in signatures(sim):
-                if k.py_func.__name__ not in CHILD_KERNELS:
-                    k.compile(sig)
+        for k, sig in signatures(sim):
+            if k.py_func.__name__ not in CHILD_KERNELS:
+                k.compile(sig)
     finally:  # the child is waited for (or killed) even if a compile here fails
         try:
             _CHILD.wait(timeout)
