@@ -169,6 +169,10 @@ def test_layer_validation_names_allowed():
         validate_layers(("waypoint", "colision"))
     with pytest.raises(ValueError, match="repeated"):
         validate_layers(("waypoint", "residual", "residual"))
+    with pytest.raises(ValueError, match="sequence of names, got int"):
+        validate_layers(5)
+    with pytest.raises(ValueError, match="sequence of names, got the string"):
+        validate_layers("waypoint")
     with pytest.raises(ValueError, match="GuidanceConfig.h_safe"):
         GuidanceConfig(h_safe=-1.0)
     with pytest.raises(ValueError, match="filter_method"):

@@ -181,7 +181,12 @@ def validate_layers(layers: Sequence[str]) -> tuple[str, ...]:
         raise ValueError(
             f"layers must be a sequence of names, got the string {layers!r}"
         )
-    layers = tuple(layers)
+    try:
+        layers = tuple(layers)
+    except TypeError:
+        raise ValueError(
+            f"layers must be a sequence of names, got {type(layers).__name__}"
+        ) from None
     if not layers:
         raise ValueError("layers must not be empty")
     for name in layers:
