@@ -5,7 +5,9 @@ Paper scenario (PHYSICS §7.2, 7 UAVs per env, turbulence on), the baseline guid
 call it): aircraft-seconds of live flight per wall-second, timed from 20 s to 60 s of
 flight (the UAVs among the buildings, none arrived), episode after episode.
 
-    python benchmarks/bench_core.py [--envs 1,64,1024] [--seconds 5] [--modes]
+    python benchmarks/bench_core.py [--envs 1,64,1024] [--seconds 5]
+        [--guidance-every 1]
+    python benchmarks/bench_core.py --modes [--envs 256]   # cost per control path
 
 Threads: ``NUMBA_NUM_THREADS`` (default: all cores); E = 1 always runs on one.
 """
@@ -77,33 +79,64 @@ def bench(
     return flown / wall
 
 
-def modes(calls: int = 300) -> dict[str, float]:
-    """Microseconds per aircraft-substep of 1 env x 7 UAVs in each control path, after
-    20 s of flight: ``surfaces`` (RK4, events, wind, sensing), ``attitude`` (+ the
-    autopilot), ``baseline`` (+ guidance and governor)."""
-    sim = make(1)
-    sim.run(2000)
-    q, w = np.array(sim.x[:, 6:10]), np.zeros((7, 3))
-    paths = {
-        "baseline": {},
-        "attitude": {"q_cmd": (q, w, w)},
-        "surfaces": {"surfaces": np.tile([0.0, 0.0, 0.0, 0.5], (7, 1))},
-    }
-    out = {}
-    for name, kw in paths.items():
-        sim.run(10, **kw)
+def modes(E: int = 256, warm: int = 2000, window: int = 200) -> dict[str, float]:
+    """Microseconds per live aircraft-substep per thread of E envs x 7 UAVs in each
+    control path, over ``window`` substeps from ``warm`` on (20 s of flight: among
+    the buildings), every path flying the baseline's own trajectory.
+
+    Four simulators step in lockstep, one substep per call (``run(1)``), so that the
+    machine's slow phases fall on all of them alike. The baseline's surfaces (and its
+    governor's reference) of each substep are fed to the others at the same substep,
+    so that they fly the same states (the surfaces paths bit for bit) instead of
+    crashing under a held command and counting dead aircraft as cheap: ``attitude``
+    (from ``warm`` on the autopilot flies the recorded reference: autopilot, physics,
+    events, wind, sensing), ``surfaces`` (physics, events, wind, sensing) and
+    ``surfaces, no search`` (the same with the search for building and UAV candidates
+    off, ``guidance_every`` beyond the run: air data and the ground only). The envs
+    call ``run(10)``, so a call's fixed cost weighs more here.
+    """
+    n_sub = warm + window
+    names = ("baseline", "attitude", "surfaces", "surfaces, no search")
+    base, att, surf, surf_ns = (
+        make(E),
+        make(E),
+        make(E),
+        make(E, guidance_every=n_sub + 1),
+    )
+    wall = dict.fromkeys(names, 0.0)
+    flown = dict.fromkeys(names, 0)
+
+    def timed(name: str, sim: Simulator, k: int, **kw: object) -> None:
+        live = int(np.count_nonzero(sim.alive))
         t0 = time.perf_counter()
-        for _ in range(calls):
-            sim.run(10, **kw)
-        out[name] = (time.perf_counter() - t0) / (calls * 10 * 7) * 1e6
-    return out
+        sim.run(1, **kw)
+        if k >= warm:
+            wall[name] += time.perf_counter() - t0
+            flown[name] += live
+
+    for k in range(n_sub):
+        timed("baseline", base, k)
+        delta, r = np.array(base.delta), base.reference
+        if k < warm:
+            timed("attitude", att, k)
+        else:
+            q_cmd = (r.q_nr, r.w_nr_r, r.w_nr_r_dot)
+            timed("attitude", att, k, q_cmd=q_cmd, Vd=base.guidance_out.Vd)
+        timed("surfaces", surf, k, surfaces=delta)
+        timed("surfaces, no search", surf_ns, k, surfaces=delta)
+    for name, sim in (("surfaces", surf), ("surfaces, no search", surf_ns)):
+        if not np.array_equal(sim.x, base.x):
+            raise RuntimeError(f"{name}: the replay left the baseline's trajectory")
+    return {k: wall[k] / flown[k] * n_threads() * 1e6 for k in names}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--envs", default="1,64,1024")
+    ap.add_argument("--envs", default=None, help="default 1,64,1024 (--modes: 256)")
     ap.add_argument("--seconds", type=float, default=5.0)
-    ap.add_argument("--modes", action="store_true", help="cost per control path")
+    ap.add_argument(
+        "--modes", action="store_true", help="cost per control path (replayed)"
+    )
     ap.add_argument(
         "--guidance-every",
         default="1",
@@ -112,12 +145,15 @@ def main() -> None:
     )
     a = ap.parse_args()
     if a.modes:
-        for name, us in modes().items():
-            print(f"{name:<9} {us:5.2f} us per aircraft-substep")
+        print(f"threads: {n_threads()}")
+        for E in (int(e) for e in (a.envs or "256").split(",")):
+            print(f"{E} envs x 7 UAVs: us per live aircraft-substep per thread")
+            for name, us in modes(E).items():
+                print(f"  {name:<20} {us:5.2f}", flush=True)
         return
     print(f"threads: {n_threads()}")
     print(f"{'E':>5} {'aircraft':>8} {'guidance':>9} {'aircraft-s/s':>13}")
-    for E in (int(e) for e in a.envs.split(",")):
+    for E in (int(e) for e in (a.envs or "1,64,1024").split(",")):
         for G in (int(g) for g in a.guidance_every.split(",")):
             hz = f"{1 / (G * SimConfig().dt):g} Hz"
             r = bench(E, a.seconds, guidance_every=G)
