@@ -71,6 +71,8 @@ def test_frozen_and_replace():
         ({"obs_dtype": "int8"}, "allowed"),
         ({"rewards": {"bogus": 1.0}}, "allowed keys"),
         ({"guidance_overrides": {"bogus": 1.0}}, "allowed keys"),
+        ({"guidance_overrides": [("h_min", 1.0)]}, "guidance_overrides must be a mapp"),
+        ({"layout_kwargs": {1: 2}}, "layout_kwargs keys must be strings"),
         ({"time_limit": -1.0}, "> 0"),
         ({"starts": [[0.0, 0.0, -100.0]]}, "n_uavs"),
     ],

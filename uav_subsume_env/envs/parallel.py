@@ -262,7 +262,8 @@ class UavSubsumeParallelEnv(EngineViews, ParallelEnv):
         Args:
             seed: int >= 0 seeds the env's ``SeedSequence``; None continues the
                 current sequence (fresh entropy on the first reset).
-            options: unused (accepted for API compatibility).
+            options: unused (accepted for API compatibility: PettingZoo's
+                ``api_test`` resets with arbitrary options).
 
         Returns:
             ``(observations, infos)`` for every agent.

@@ -184,9 +184,20 @@ class RewardConfig:
                 raise ValueError(f"RewardConfig.{f.name} must be a finite number")
 
 
-def _frozen_mapping(m: Mapping[str, Any] | None) -> dict[str, Any]:
-    """A private copy (a plain dict, so scenarios pickle; treat it as read-only)."""
-    return dict(m or {})
+def _frozen_mapping(m: Mapping[str, Any] | None, what: str) -> dict[str, Any]:
+    """A private copy (a plain dict, so scenarios pickle; treat it as read-only) of
+    the mapping of field ``what``, whose keys must be strings."""
+    if m is None:
+        return {}
+    if not isinstance(m, Mapping):
+        raise ValueError(
+            f"Scenario.{what} must be a mapping of names to values, got "
+            f"{type(m).__name__}"
+        )
+    bad = [k for k in m if not isinstance(k, str)]
+    if bad:
+        raise ValueError(f"Scenario.{what} keys must be strings, got {bad!r}")
+    return dict(m)
 
 
 def _points(a: Any, what: str) -> tuple[tuple[float, ...], ...] | None:
@@ -308,8 +319,12 @@ class Scenario:
                 f"Scenario.layout {self.layout!r} is unknown; allowed: "
                 f"{sorted(LAYOUTS)} (or register_layout(name, factory))"
             )
-        s(self, "layout_kwargs", _frozen_mapping(self.layout_kwargs))
-        s(self, "guidance_overrides", _frozen_mapping(self.guidance_overrides))
+        s(self, "layout_kwargs", _frozen_mapping(self.layout_kwargs, "layout_kwargs"))
+        s(
+            self,
+            "guidance_overrides",
+            _frozen_mapping(self.guidance_overrides, "guidance_overrides"),
+        )
         if isinstance(self.rewards, Mapping):
             try:
                 s(self, "rewards", RewardConfig(**self.rewards))
