@@ -221,6 +221,19 @@ def test_input_does_not_alias_and_shapes():
         fw.step(B, np.zeros((3, 12)), tr.delta, None, DT)
     with pytest.raises(ValueError, match="delta"):
         fw.step(B, x, np.zeros((2, 4)), None, DT)
+    bad = x.copy()
+    bad[2, 4] = np.nan
+    with pytest.raises(ValueError, match=r"x has non-finite values \(row 2"):
+        fw.step(B, bad, tr.delta, None, DT)
+    with pytest.raises(ValueError, match="delta has non-finite"):
+        fw.step(B, x, [0.0, np.inf, 0.0, 0.5], None, DT)
+    with pytest.raises(ValueError, match="wind_n has non-finite"):
+        fw.step(B, x, tr.delta, [np.nan, 0.0, 0.0], DT)
+    with pytest.raises(ValueError, match="x has non-finite"):
+        fw.air_data(bad, None)
+    for dt in (0.0, -DT, math.nan, math.inf):
+        with pytest.raises(ValueError, match="dt must be a finite step > 0"):
+            fw.step(B, x, tr.delta, None, dt)
 
 
 def test_unpowered_glide_loses_altitude_and_stays_symmetric():

@@ -530,6 +530,29 @@ def test_bad_inputs():
         Polygon([[0, 0], [10, 0], [0, 10]], -1.0)
     with pytest.raises(ValueError, match="p_n"):
         UrbanMap().inside_building(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="non-finite vertex"):
+        Polygon([[0, 0], [10, np.nan], [0, 10]], 10.0)
+    for h in (0.0, -1.0, np.nan, np.inf):
+        with pytest.raises(ValueError, match="Box 'b': height must be > 0"):
+            Box([0, 0], [5, 5], h, name="b")
+    with pytest.raises(ValueError, match="center_ne must be an \\(N, E\\) pair"):
+        Box([0, 0, 0], [5, 5], 10.0)
+    with pytest.raises(ValueError, match="yaw must be finite"):
+        Box([0, 0], [5, 5], 10.0, yaw=np.nan)
+    with pytest.raises(ValueError, match="radius and height must be finite"):
+        Cylinder([0, 0], np.inf, 10.0)
+    with pytest.raises(ValueError, match="center_ne must be finite"):
+        Cylinder([np.nan, 0], 5.0, 10.0)
+    with pytest.raises(ValueError, match="elevation has non-finite"):
+        HeightField([0, 0], [10, 10], [[0, 0], [0, np.nan]])
+    with pytest.raises(TypeError, match="buildings must be a sequence"):
+        UrbanMap(5)
     m = small_map()
+    with pytest.raises(ValueError, match="p_n has non-finite"):
+        m.wall_clearance([0.0, np.nan, -10.0])
+    with pytest.raises(ValueError, match="ne has non-finite"):
+        m.ground_height([[0.0, np.inf]])
+    with pytest.raises(ValueError, match="must be finite"):
+        m.collisions(np.zeros(3), [np.nan, 0.0, -10.0])
     with pytest.raises(ValueError):
         m.tops[0] = 1.0  # read-only

@@ -688,10 +688,19 @@ def _batch(a: ArrayLike, k: int, name: str) -> tuple[FloatArray, bool]:
     """(n, k) C-contiguous float64 and whether the input was a single (k,) row."""
     a = np.asarray(a, dtype=np.float64)
     if a.ndim == 1 and a.shape[0] == k:
-        return np.ascontiguousarray(a[None]), True
+        return np.ascontiguousarray(_finite(a, name)[None]), True
     if a.ndim != 2 or a.shape[1] != k:
         raise ValueError(f"{name} must have shape (n, {k}) or ({k},), got {a.shape}")
-    return np.ascontiguousarray(a), False
+    return np.ascontiguousarray(_finite(a, name)), False
+
+
+def _finite(a: FloatArray, name: str) -> FloatArray:
+    """``a`` itself, or a ValueError naming ``name`` and its first non-finite row."""
+    ok = np.isfinite(a)
+    if not ok.all():
+        row = int(np.argmin(ok.reshape(len(a), -1).all(axis=1))) if a.ndim > 1 else 0
+        raise ValueError(f"{name} has non-finite values (row {row}: {a[row]})")
+    return a
 
 
 def _rows(a: ArrayLike | None, k: int, n: int, name: str) -> FloatArray:
@@ -700,10 +709,10 @@ def _rows(a: ArrayLike | None, k: int, n: int, name: str) -> FloatArray:
         return np.zeros((n, k))
     a = np.asarray(a, dtype=np.float64)
     if a.shape == (k,):
-        return np.ascontiguousarray(np.broadcast_to(a, (n, k)))
+        return np.ascontiguousarray(np.broadcast_to(_finite(a, name), (n, k)))
     if a.shape != (n, k):
         raise ValueError(f"{name} must have shape ({n}, {k}) or ({k},), got {a.shape}")
-    return np.ascontiguousarray(a)
+    return np.ascontiguousarray(_finite(a, name))
 
 
 def _flat(*arrays: ArrayLike) -> tuple[tuple[int, ...], list[FloatArray]]:
@@ -834,7 +843,12 @@ def step(
 
     Returns:
         (n, 13) or (13,) next state (a new array).
+
+    Raises:
+        ValueError: a wrong shape, a non-finite input or a dt that is not > 0.
     """
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be a finite step > 0 [s], got {dt!r}")
     x2, single = _batch(x, 13, "x")
     n = x2.shape[0]
     x_out = np.empty((n, 13))

@@ -106,6 +106,16 @@ def _frozen(a: ArrayLike, dtype: type = np.float64) -> NDArray:
     return out
 
 
+def _ne_pair(a: ArrayLike, what: str) -> FloatArray:
+    """``a`` as a finite (2,) float64 (N, E) pair, or a ValueError naming ``what``."""
+    v = np.asarray(a, dtype=np.float64)
+    if v.shape != (2,):
+        raise ValueError(f"{what} must be an (N, E) pair, got shape {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{what} must be finite, got {v}")
+    return v
+
+
 # --------------------------------------------------------------------------------------
 # Building shapes (inputs to UrbanMap)
 # --------------------------------------------------------------------------------------
@@ -133,6 +143,8 @@ class Polygon:
                 f"Polygon {self.name!r}: vertices_ne has shape {v.shape}, "
                 "expected (k, 2)"
             )
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"Polygon {self.name!r}: non-finite vertex")
         if len(v) > 1 and np.allclose(v[0], v[-1]):
             v = v[:-1]
         # drop repeated consecutive vertices
@@ -140,8 +152,6 @@ class Polygon:
         v = v[keep]
         if len(v) < 3:
             raise ValueError(f"Polygon {self.name!r}: needs >= 3 distinct vertices")
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"Polygon {self.name!r}: non-finite vertex")
         if not (np.isfinite(self.height) and self.height > 0):
             raise ValueError(
                 f"Polygon {self.name!r}: height must be > 0, got {self.height}"
@@ -178,12 +188,19 @@ class Box:
     name: str = ""
 
     def __post_init__(self) -> None:
-        c = np.asarray(self.center_ne, dtype=np.float64).reshape(2)
-        hs = np.asarray(self.half_size, dtype=np.float64).reshape(2)
+        c = _ne_pair(self.center_ne, f"Box {self.name!r}: center_ne")
+        hs = _ne_pair(self.half_size, f"Box {self.name!r}: half_size")
         if not np.all(hs > 0):
             raise ValueError(f"Box {self.name!r}: half_size must be > 0, got {hs}")
+        if not (math.isfinite(self.height) and self.height > 0):
+            raise ValueError(
+                f"Box {self.name!r}: height must be > 0, got {self.height}"
+            )
+        if not math.isfinite(self.yaw):
+            raise ValueError(f"Box {self.name!r}: yaw must be finite, got {self.yaw}")
         object.__setattr__(self, "center_ne", _frozen(c))
         object.__setattr__(self, "half_size", _frozen(hs))
+        object.__setattr__(self, "height", float(self.height))
         object.__setattr__(self, "yaw", float(self.yaw))
 
     def to_polygon(self) -> Polygon:
@@ -213,9 +230,13 @@ class Cylinder:
     name: str = ""
 
     def __post_init__(self) -> None:
-        c = np.asarray(self.center_ne, dtype=np.float64).reshape(2)
-        if not (self.radius > 0 and self.height > 0):
-            raise ValueError(f"Cylinder {self.name!r}: radius and height must be > 0")
+        c = _ne_pair(self.center_ne, f"Cylinder {self.name!r}: center_ne")
+        ok = all(math.isfinite(v) and v > 0 for v in (self.radius, self.height))
+        if not ok:
+            raise ValueError(
+                f"Cylinder {self.name!r}: radius and height must be finite and > 0, "
+                f"got {self.radius}, {self.height}"
+            )
         object.__setattr__(self, "center_ne", _frozen(c))
         object.__setattr__(self, "radius", float(self.radius))
         object.__setattr__(self, "height", float(self.height))
@@ -247,10 +268,13 @@ class HeightField:
                 f"HeightField: elevation has shape {z.shape}, expected "
                 "(nN >= 2, nE >= 2)"
             )
-        sp = np.asarray(self.spacing, dtype=np.float64).reshape(2)
+        if not np.all(np.isfinite(z)):
+            raise ValueError("HeightField: elevation has non-finite values")
+        sp = _ne_pair(self.spacing, "HeightField: spacing")
         if not np.all(sp > 0):
-            raise ValueError("HeightField: spacing must be > 0")
-        object.__setattr__(self, "origin_ne", _frozen(np.reshape(self.origin_ne, 2)))
+            raise ValueError(f"HeightField: spacing must be > 0, got {sp}")
+        o = _ne_pair(self.origin_ne, "HeightField: origin_ne")
+        object.__setattr__(self, "origin_ne", _frozen(o))
         object.__setattr__(self, "spacing", _frozen(sp))
         object.__setattr__(self, "elevation", _frozen(z))
 
@@ -500,6 +524,8 @@ def _as_points(p_n: ArrayLike, name: str = "p_n") -> tuple[FloatArray, tuple]:
     p = np.asarray(p_n, dtype=np.float64)
     if p.shape[-1:] != (3,):
         raise ValueError(f"{name} has shape {p.shape}, expected (..., 3)")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"{name} has non-finite values")
     return _c(p.reshape(-1, 3)), p.shape[:-1]
 
 
@@ -507,6 +533,8 @@ def _as_ne(ne: ArrayLike) -> tuple[FloatArray, tuple]:
     q = np.asarray(ne, dtype=np.float64)
     if q.shape[-1:] != (2,):
         raise ValueError(f"ne has shape {q.shape}, expected (..., 2)")
+    if not np.all(np.isfinite(q)):
+        raise ValueError("ne has non-finite values")
     return _c(q.reshape(-1, 2)), q.shape[:-1]
 
 
@@ -1805,7 +1833,13 @@ class UrbanMap:
         ground: HeightField | None = None,
         name: str = "",
     ) -> None:
-        self._buildings = tuple(buildings)
+        try:
+            self._buildings = tuple(buildings)
+        except TypeError:
+            raise TypeError(
+                "buildings must be a sequence of Box, Polygon or Cylinder, got "
+                f"{type(buildings).__name__}"
+            ) from None
         self._ground = ground
         self.name = name
         self._arrays = _pack(self._buildings, ground)
@@ -2218,6 +2252,8 @@ class UrbanMap:
         p0 = np.broadcast_to(np.asarray(p_prev_n, dtype=np.float64), p1.shape)
         if p1.shape[-1:] != (3,):
             raise ValueError(f"p_n has shape {p1.shape}, expected (..., 3)")
+        if not (np.all(np.isfinite(p1)) and np.all(np.isfinite(p0))):
+            raise ValueError("p_n and p_prev_n must be finite")
         lead = p1.shape[:-1]
         U = lead[-1] if lead else 1
         a0, a1 = _c(p0.reshape(-1, 3)), _c(p1.reshape(-1, 3))  # env-major rows
