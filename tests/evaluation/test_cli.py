@@ -82,6 +82,13 @@ def test_bad_arguments_one_line_error(argv, capsys):
     assert "Traceback" not in err[0]
 
 
+@pytest.mark.parametrize("value", ["0", "-1"])
+def test_episodes_bound_is_named_as_it_is(value, capsys):
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--episodes", value])
+    assert f"expected an integer >= 1, got {value}" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("command", ["evaluate", "render", "scenarios", "demo"])
 def test_help_is_complete(command, capsys):
     with pytest.raises(SystemExit) as e:
