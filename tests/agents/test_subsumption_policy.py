@@ -27,6 +27,22 @@ def test_residual_mode_zeros():
     assert all(np.all(a == 0) for a in act.values())
 
 
+def test_bad_observations_are_named():
+    e = u.parallel_env("paper")
+    pol = SubsumptionPolicy.for_env(e)
+    obs, _ = e.reset(seed=0)
+    with pytest.raises(ValueError, match="must be a dict"):
+        pol.act(obs["uav_0"])
+    with pytest.raises(ValueError, match=r"uav_1: observation has shape \(5,\)"):
+        pol.act({**obs, "uav_1": np.zeros(5)})
+    bad = obs["uav_2"].copy()
+    bad[0] = np.nan
+    with pytest.raises(ValueError, match="uav_2: observation has non-finite"):
+        pol.act({**obs, "uav_2": bad})
+    with pytest.raises(ValueError, match="unknown agent 'pilot'"):
+        pol.act({"pilot": obs["uav_0"]})
+
+
 def test_surfaces_mode_matches_baseline_bit_for_bit():
     kw = dict(obs_dtype="float64", agent_dt=0.01)
     a, ea, _ = _run("residual", 250, **kw)

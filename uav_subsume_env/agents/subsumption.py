@@ -118,10 +118,25 @@ class SubsumptionPolicy:
         self._last = None
 
     def act(self, observations: Mapping[str, NDArray]) -> dict[str, NDArray]:
-        """Actions for the agents in ``observations`` (``{agent: obs}``)."""
-        for a in observations:
+        """Actions for the agents in ``observations`` (``{agent: obs}``, each of
+        shape ``(layout.size,)``); a ValueError names an unknown agent or a wrong or
+        non-finite observation."""
+        if not isinstance(observations, Mapping):
+            raise ValueError(
+                "observations must be a dict {agent: observation}, got "
+                f"{type(observations).__name__}"
+            )
+        D = self.layout.size
+        for a, o in observations.items():
             if a not in self._index:
                 raise ValueError(f"unknown agent {a!r} for this policy")
+            o = np.asarray(o)
+            if o.shape != (D,):
+                raise ValueError(
+                    f"{a}: observation has shape {o.shape}, expected ({D},)"
+                )
+            if not np.all(np.isfinite(o)):
+                raise ValueError(f"{a}: observation has non-finite values")
         if self.action_mode == "residual":
             return {
                 a: np.zeros(self.action_dim, self.action_dtype) for a in observations
