@@ -97,6 +97,9 @@ def test_serial_and_parallel_give_identical_results():
 def test_evaluate_rejects_bad_arguments():
     with pytest.raises(ValueError, match="episodes"):
         evaluate(episodes=0, progress=False)
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(ValueError, match="chunk_size must be None or an integer"):
+            evaluate(episodes=1, chunk_size=bad, progress=False)
     with pytest.raises(ValueError, match="unknown scenario option"):
         evaluate(episodes=1, overrides={"nope": 1}, progress=False)
     with pytest.raises(ValueError, match="unknown policy"):

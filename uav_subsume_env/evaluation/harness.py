@@ -830,6 +830,14 @@ def evaluate(
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if chunk_size is not None and (
+        isinstance(chunk_size, bool)
+        or not isinstance(chunk_size, int | np.integer)
+        or chunk_size < 1
+    ):
+        raise ValueError(
+            f"chunk_size must be None or an integer >= 1, got {chunk_size!r}"
+        )
     ov = dict(overrides or {})
     if jitter is not None:
         j = tuple(float(v) for v in jitter)
