@@ -6,7 +6,7 @@ call it): aircraft-seconds of live flight per wall-second, timed from 20 s to 60
 flight (the UAVs among the buildings, none arrived), episode after episode.
 
     python benchmarks/bench_core.py [--envs 1,64,1024] [--seconds 5]
-        [--guidance-every 1]
+        [--guidance-every 1] [--physics-dt 0.01]
     python benchmarks/bench_core.py --modes [--envs 256]   # cost per control path
 
 Threads: ``NUMBA_NUM_THREADS`` (default: all cores); E = 1 always runs on one.
@@ -40,11 +40,17 @@ def _X0(E: int) -> np.ndarray:
 
 
 def make(
-    E: int, layers: tuple[str, ...] | None = None, guidance_every: int = 1
+    E: int,
+    layers: tuple[str, ...] | None = None,
+    guidance_every: int = 1,
+    dt: float | None = None,
 ) -> Simulator:
     """E paper envs; ``layers``: the guidance layers (default the default list);
-    ``guidance_every``: substeps per guidance step (``SimConfig.guidance_every``)."""
-    kw = {} if layers is None else {"layers": layers}
+    ``guidance_every``: substeps per guidance step (``SimConfig.guidance_every``);
+    ``dt``: the physics step [s] (default ``SimConfig.dt``, PHYSICS §7.2's 0.01)."""
+    kw: dict = {} if layers is None else {"layers": layers}
+    if dt is not None:
+        kw["dt"] = dt
     cfg = SimConfig(guidance_every=guidance_every, **kw)
     sim = Simulator(paper_layout(), E, 7, cfg)
     sim.reset(_X0(E), PAPER_WAYPOINTS, list(range(E)))
@@ -58,22 +64,27 @@ def bench(
     window: int = 4000,
     layers: tuple[str, ...] | None = None,
     guidance_every: int = 1,
+    dt: float | None = None,
 ) -> float:
     """Aircraft-seconds of live flight per wall-second, timed over substeps
     ``warm .. warm + window`` (20 s to 60 s of flight: the UAVs among the buildings,
     none arrived yet), with fresh episodes until ``seconds`` of wall time are timed.
-    Only aircraft alive at the start of a call count."""
+    Only aircraft alive at the start of a call count. ``warm`` and ``window`` count
+    substeps of the default 0.01 s; with another ``dt`` they are scaled to the same
+    flight times, and each call is still one agent step of 0.1 s."""
     flown, wall = 0.0, 0.0
-    sim = make(E, layers, guidance_every)
+    sim = make(E, layers, guidance_every, dt)
+    scale = SimConfig().dt / sim.dt
+    K = max(1, round(10 * scale))  # substeps of one agent step
     while wall < seconds:
         sim.reset(_X0(E), PAPER_WAYPOINTS, list(range(E)))
-        sim.run(warm)
-        for _ in range(window // 10):
+        sim.run(round(warm * scale))
+        for _ in range(round(window * scale) // K):
             live = int(np.count_nonzero(sim.alive))
             t0 = time.perf_counter()
-            sim.run(10)
+            sim.run(K)
             wall += time.perf_counter() - t0
-            flown += live * 10 * sim.dt
+            flown += live * K * sim.dt
             if wall >= seconds:
                 break
     return flown / wall
@@ -143,6 +154,12 @@ def main() -> None:
         help="substeps per guidance step, comma-separated (1: 100 Hz, PHYSICS §7.2; "
         "5: 20 Hz)",
     )
+    ap.add_argument(
+        "--physics-dt",
+        default="0.01",
+        help="physics steps [s], comma-separated (0.01: PHYSICS §7.2); the guidance "
+        "runs every --guidance-every of them",
+    )
     a = ap.parse_args()
     if a.modes:
         print(f"threads: {n_threads()}")
@@ -152,12 +169,17 @@ def main() -> None:
                 print(f"  {name:<20} {us:5.2f}", flush=True)
         return
     print(f"threads: {n_threads()}")
-    print(f"{'E':>5} {'aircraft':>8} {'guidance':>9} {'aircraft-s/s':>13}")
+    print(
+        f"{'E':>5} {'aircraft':>8} {'physics':>8} {'guidance':>9} {'aircraft-s/s':>13}"
+    )
     for E in (int(e) for e in (a.envs or "1,64,1024").split(",")):
-        for G in (int(g) for g in a.guidance_every.split(",")):
-            hz = f"{1 / (G * SimConfig().dt):g} Hz"
-            r = bench(E, a.seconds, guidance_every=G)
-            print(f"{E:>5} {E * 7:>8} {hz:>9} {r:>13,.0f}", flush=True)
+        for dt in (float(d) for d in a.physics_dt.split(",")):
+            for G in (int(g) for g in a.guidance_every.split(",")):
+                r = bench(E, a.seconds, guidance_every=G, dt=dt)
+                hz = f"{1 / dt:g} Hz", f"{1 / (G * dt):g} Hz"
+                print(
+                    f"{E:>5} {E * 7:>8} {hz[0]:>8} {hz[1]:>9} {r:>13,.0f}", flush=True
+                )
 
 
 if __name__ == "__main__":
