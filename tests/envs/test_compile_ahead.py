@@ -63,9 +63,12 @@ def test_child_signatures_are_the_driver_signatures(tmp_path):
     cold process the driver compiles nothing but itself once the jobs are done. (A
     second copy of the reset's ``_sense_envs``, as literal-typed flags once made,
     would show here as a nested compile outside the jobs.)"""
+    # NUMBA_OPT=0: what compiles, nested in what and with which types, does not
+    # depend on LLVM's optimisation level (Numba inlines kernel_inline in its own
+    # IR), which takes much of the compile time
     env = dict(
         os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"),
-        UAV_SUBSUME_COMPILE_AHEAD="0",
+        UAV_SUBSUME_COMPILE_AHEAD="0", NUMBA_OPT="0",
     )  # fmt: skip
     code = _SIGNATURES.format(tests=os.path.dirname(__file__))
     out = subprocess.run(
