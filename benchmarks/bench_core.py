@@ -127,10 +127,11 @@ def modes(E: int = 256, warm: int = 2000, window: int = 200) -> dict[str, float]
 
     for k in range(n_sub):
         timed("baseline", base, k)
-        delta, r = np.array(base.delta), base.reference
+        delta = np.array(base.delta)
         if k < warm:
             timed("attitude", att, k)
         else:
+            r = base.reference
             q_cmd = (r.q_nr, r.w_nr_r, r.w_nr_r_dot)
             timed("attitude", att, k, q_cmd=q_cmd, Vd=base.guidance_out.Vd)
         timed("surfaces", surf, k, surfaces=delta)

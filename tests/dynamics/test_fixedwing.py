@@ -231,6 +231,10 @@ def test_input_does_not_alias_and_shapes():
         fw.step(B, x, tr.delta, [np.nan, 0.0, 0.0], DT)
     with pytest.raises(ValueError, match="x has non-finite"):
         fw.air_data(bad, None)
+    one = tr.x.copy()
+    one[11] = np.inf  # a single (13,) row: the whole row is shown, not its first value
+    with pytest.raises(ValueError, match=r"x has non-finite values \(row 0: \[.*inf"):
+        fw.step(B, one, tr.delta, None, DT)
     for dt in (0.0, -DT, math.nan, math.inf):
         with pytest.raises(ValueError, match="dt must be a finite step > 0"):
             fw.step(B, x, tr.delta, None, dt)

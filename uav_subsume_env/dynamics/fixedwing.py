@@ -695,11 +695,13 @@ def _batch(a: ArrayLike, k: int, name: str) -> tuple[FloatArray, bool]:
 
 
 def _finite(a: FloatArray, name: str) -> FloatArray:
-    """``a`` itself, or a ValueError naming ``name`` and its first non-finite row."""
-    ok = np.isfinite(a)
-    if not ok.all():
-        row = int(np.argmin(ok.reshape(len(a), -1).all(axis=1))) if a.ndim > 1 else 0
-        raise ValueError(f"{name} has non-finite values (row {row}: {a[row]})")
+    """``a`` ((k,) or (n, k)) itself, or a ValueError naming ``name`` and its first
+    row with a non-finite value."""
+    rows = np.atleast_2d(a)
+    bad = ~np.isfinite(rows).all(axis=1)
+    if bad.any():
+        r = int(np.argmax(bad))
+        raise ValueError(f"{name} has non-finite values (row {r}: {rows[r].tolist()})")
     return a
 
 

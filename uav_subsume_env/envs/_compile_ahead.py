@@ -115,10 +115,9 @@ def signatures(sim: Any) -> list[tuple[Any, tuple]]:
         (min_uav_distance_k, (xs, st.alive[0:0], i)),
     ]  # fmt: skip
     if w is not None:
-        addr = np.zeros((0, 3), np.int64)  # as Wind.stream_addresses
-        noise, noise_row = np.zeros((0, 0, 5)), np.zeros(5)  # Wind.noise, noise[i, j]
+        noise_row = np.zeros(w.noise.shape[-1])  # noise[i, pos[i]] in the driver
         calls += [
-            (refill_streams_k, (addr, noise, w.noise_pos, i, i, i)),
+            (refill_streams_k, (w.stream_addresses, w.noise, w.noise_pos, i, i, i)),
             (dryden_update_k, (w.kernel_params, w.state, i, dt, f, f)),
             (dryden_advance_k, (w.state, i, noise_row)),
             (dryden_wind_out_k, (w.kernel_params, w.state, i, st.wind_n[i])),
