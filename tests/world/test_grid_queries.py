@@ -155,6 +155,38 @@ def test_wall_clearance_within_a_bound_is_exact_for_the_margin(name):
     assert n_near > 100 and n_in > 0
 
 
+@pytest.mark.parametrize("name", ["paper", "city", "mixed"])
+def test_bounded_wall_query_beyond_every_footprint_returns_at_once(name):
+    """Farther than d_max from the box of every footprint (``bbox_all``, the union
+    of the buildings' boxes) the bounded query returns inf (it skips the ring
+    search, which would prune every building on its box); just inside that
+    distance it still finds the exact wall."""
+    m = _maps()[name].arrays
+    bb = m.bbox
+    assert list(m.bbox_all) == [
+        bb[:, 0].min(),
+        bb[:, 1].min(),
+        bb[:, 2].max(),
+        bb[:, 3].max(),
+    ]
+    d_max = 20.0
+    N_mid = 0.5 * (m.bbox_all[0] + m.bbox_all[2])
+    E_mid = 0.5 * (m.bbox_all[1] + m.bbox_all[3])
+    for qN, qE in (
+        (m.bbox_all[0] - 20.5, E_mid), (m.bbox_all[2] + 21.0, E_mid),
+        (N_mid, m.bbox_all[1] - 30.0), (N_mid, m.bbox_all[3] + 1e4),
+        (m.bbox_all[0] - 15.0, m.bbox_all[1] - 15.0),  # 21.2 m from the corner
+    ):  # fmt: skip
+        p = np.array([qN, qE, -1.0])
+        assert wall_clearance_k(m, p, d_max) == math.inf
+        assert wall_clearance_k(m, p, math.inf) > d_max
+    for qN, qE in ((m.bbox_all[0] - 5.0, E_mid), (N_mid, m.bbox_all[3] + 5.0)):
+        p = np.array([qN, qE, -1.0])
+        exact = wall_clearance_k(m, p, math.inf)
+        got = wall_clearance_k(m, p, d_max)
+        assert got == exact or (exact >= d_max and got >= d_max)
+
+
 def test_bbox_helper_is_a_lower_bound():
     w = _maps()["mixed"]
     m = w.arrays

@@ -599,6 +599,7 @@ class MapArrays(NamedTuple):
     b_cells: IntArray  # (B, 4) [i0, j0, i1, j1]
     cell_top: FloatArray  # (grid_nN * grid_nE,) highest roof listed in the cell (-inf)
     top_max: float  # highest roof of the map, m (-inf without buildings)
+    bbox_all: FloatArray  # (4,) box of every footprint [N_min, E_min, N_max, E_max], m
 
 
 def _grid_geometry(bbox: FloatArray) -> tuple[FloatArray, float, int, int]:
@@ -724,6 +725,11 @@ def _pack(buildings: Sequence[Building], ground: HeightField | None) -> MapArray
         b_cells=_frozen(b_cells, np.int64),
         cell_top=_frozen(cell_top),
         top_max=float(tops.max()) if B else -math.inf,
+        bbox_all=_frozen(
+            np.concatenate([bbox[:, :2].min(axis=0), bbox[:, 2:].max(axis=0)])
+            if B
+            else np.array([math.inf, math.inf, -math.inf, -math.inf])
+        ),
     )
 
 
@@ -743,7 +749,7 @@ def _pack(buildings: Sequence[Building], ground: HeightField | None) -> MapArray
 # on the paper map from 0.70 to 0.13 us per aircraft, ``collisions`` from 0.57 to 0.13.
 
 
-@kernel
+@kernel_inline
 def _hf_cell(origin, spacing, z, N, E):
     """Bilinear cell of (N, E): node (i, j), fractions (fa, fb), unclipped (uN, uE)."""
     nN, nE = z.shape
@@ -756,7 +762,7 @@ def _hf_cell(origin, spacing, z, N, E):
     return i, j, cN - i, cE - j, uN, uE
 
 
-@kernel
+@kernel_inline
 def hf_height_k(origin, spacing, z, N, E):
     """Height-field elevation (m, up) at (N, E), bilinear between the nodes."""
     i, j, fa, fb, _, _ = _hf_cell(origin, spacing, z, N, E)
@@ -768,7 +774,7 @@ def hf_height_k(origin, spacing, z, N, E):
     )
 
 
-@kernel
+@kernel_inline
 def hf_gradient_k(origin, spacing, z, N, E):
     """Elevation gradient (dz/dN, dz/dE) at (N, E); zero along an axis outside it."""
     i, j, fa, fb, uN, uE = _hf_cell(origin, spacing, z, N, E)
@@ -780,7 +786,7 @@ def hf_gradient_k(origin, spacing, z, N, E):
     return gN, gE
 
 
-@kernel
+@kernel_inline
 def ground_height_k(m, N, E):
     """Ground elevation (m, up) at (N, E): 0 on flat ground."""
     if not m.has_ground:
@@ -788,7 +794,7 @@ def ground_height_k(m, N, E):
     return hf_height_k(m.g_origin, m.g_spacing, m.g_elevation, N, E)
 
 
-@kernel
+@kernel_inline
 def ground_gradient_k(m, N, E):
     """Ground gradient (dz/dN, dz/dE) at (N, E)."""
     if not m.has_ground:
@@ -796,7 +802,7 @@ def ground_gradient_k(m, N, E):
     return hf_gradient_k(m.g_origin, m.g_spacing, m.g_elevation, N, E)
 
 
-@kernel
+@kernel_inline
 def ground_normal_k(m, N, E, normal_n):
     """Upward unit ground normal in NED at (N, E) into ``normal_n`` (3,)."""
     if not m.has_ground:
@@ -811,7 +817,7 @@ def ground_normal_k(m, N, E, normal_n):
     normal_n[2] = -1.0 / nrm
 
 
-@kernel
+@kernel_inline
 def height_above_ground_k(m, p_n):
     """AGL (m) above the ground directly below ``p_n``: h - z(N, E)."""
     if not m.has_ground:
@@ -866,7 +872,7 @@ def ground_k(m, p_n, v_n, closest, p_g_n, p_g_dot_n, normal_n):
 # --------------------------------------------------------------------------------------
 
 
-@kernel
+@kernel_inline
 def _cell_range(m, N_lo, E_lo, N_hi, E_hi):
     """Grid cells [i0, i1] x [j0, j1] overlapped by a (padded) box; ok False if none."""
     g = m.grid_cell
@@ -883,13 +889,13 @@ def _cell_range(m, N_lo, E_lo, N_hi, E_hi):
     return i0, i1, j0, j1, True
 
 
-@kernel
+@kernel_inline
 def _first_visit(m, b, ci, cj, i0, j0):
     """True in exactly one of the query's cells that building b covers."""
     return ci == max(i0, m.b_cells[b, 0]) and cj == max(j0, m.b_cells[b, 1])
 
 
-@kernel
+@kernel_inline
 def _in_footprint(m, b, qN, qE):
     """Horizontal point inside footprint b (crossing number, ray toward +E)."""
     if m.is_circle[b]:
@@ -905,13 +911,13 @@ def _in_footprint(m, b, qN, qE):
     return inside
 
 
-@kernel
+@kernel_inline
 def inside_building_k(m, p_n):
     """Whether ``p_n`` is inside a building: in a footprint and below its roof."""
     return -p_n[2] < roof_below_k(m, p_n[0], p_n[1])
 
 
-@kernel
+@kernel_inline
 def roof_below_k(m, qN, qE):
     """The highest roof [m, up] of the buildings whose footprint holds (qN, qE), or
     -inf (issue 13: the roof under an aircraft that climbed over a building is the
@@ -932,7 +938,7 @@ def roof_below_k(m, qN, qE):
     return top
 
 
-@kernel
+@kernel_inline
 def _edge_point(m, e, qN, qE):
     """Clamped parameter t and squared distance from (qN, qE) to edge e."""
     dN = qN - m.ea[e, 0]
@@ -944,7 +950,7 @@ def _edge_point(m, e, qN, qE):
     return t, rN * rN + rE * rE
 
 
-@kernel
+@kernel_inline
 def _edge_slide(m, e, t, vN, vE):
     """Wall point on edge e at t and its sliding velocity (§6.3): (pN, pE, pdN, pdE).
 
@@ -956,7 +962,7 @@ def _edge_slide(m, e, t, vN, vE):
     return m.ea[e, 0] + t * m.ed[e, 0], m.ea[e, 1] + t * m.ed[e, 1], vt * uN, vt * uE
 
 
-@kernel
+@kernel_inline
 def _circle_slide(m, b, qN, qE, vN, vE):
     """Closest point of circle b and its velocity (R/d)(I - r r^T) v_h (§6.3).
 
@@ -977,7 +983,7 @@ def _circle_slide(m, b, qN, qE, vN, vE):
     return cN + R * hN, cE + R * hE, k * (vN - vr * hN), k * (vE - vr * hE), d
 
 
-@kernel
+@kernel_inline
 def _building_point(m, b, qN, qE, vN, vE):
     """Closest wall point of building b: (distance, pN, pE, pdN, pdE), horizontal."""
     if m.is_circle[b]:
@@ -993,7 +999,7 @@ def _building_point(m, b, qN, qE, vN, vE):
     return math.sqrt(best), pN, pE, pdN, pdE
 
 
-@kernel
+@kernel_inline
 def _bbox_d2(m, b, qN, qE):
     """Squared horizontal distance from (qN, qE) to the bounding box of building b."""
     dN = max(m.bbox[b, 0] - qN, qN - m.bbox[b, 2], 0.0)
@@ -1008,7 +1014,7 @@ def _bbox_d2(m, b, qN, qE):
 # follows the buildings near the aircraft, not the map's size).
 
 
-@kernel
+@kernel_inline
 def _ring_start(m, qN, qE):
     """The query's cell (ci, cj), unclipped, and the first ring that meets the grid."""
     g = m.grid_cell
@@ -1018,7 +1024,7 @@ def _ring_start(m, qN, qE):
     return ci, cj, r0
 
 
-@kernel
+@kernel_inline
 def _ring_row(m, ci, cj, r, i):
     """The columns of grid row i in ring r around (ci, cj): ``range(ja, jb + 1, st)``
     (the whole clipped row on the ring's first and last rows, else its two ends;
@@ -1028,7 +1034,7 @@ def _ring_row(m, ci, cj, r, i):
     return cj - r, cj + r, 2 * r
 
 
-@kernel
+@kernel_inline
 def _ring_done(m, qN, qE, ci, cj, r, best_d2):
     """After rings 0..r: the grid is covered, or nothing outside can reach
     ``best_d2`` (squared horizontal distance, with the tie tolerance)."""
@@ -1061,12 +1067,19 @@ def _nearest_wall(m, qN, qE, h_min, d2_max):
     Exact when the closest wall is within ``d2_max``: pruning and rings use
     ``min(best, d2_max)``, which is ``best`` from the moment that wall is found, and
     nothing pruned before could come as close or tie; otherwise ``d2 > d2_max``
-    (some farther wall, or inf).
+    (some farther wall, or inf: at once when the query is farther than that from
+    ``m.bbox_all``).
     """
     best, bb, be, bt = math.inf, -1, -1, 0.0
     circ = False
     if not (m.top_max > h_min):  # no roof above h_min (or no buildings): none counts
         return best, bb, be, bt  # (the rings would visit every cell to find that)
+    if d2_max < math.inf:  # farther than d2_max from the box of every footprint: the
+        # rings would prune every building on its bounding box (each lies in this box)
+        dN = max(m.bbox_all[0] - qN, qN - m.bbox_all[2], 0.0)
+        dE = max(m.bbox_all[1] - qE, qE - m.bbox_all[3], 0.0)
+        if dN * dN + dE * dE > d2_max * (1.0 + 1e-8) + 1e-9:
+            return best, bb, be, bt
     ci, cj, r = _ring_start(m, qN, qE)
     while True:
         for i in range(max(ci - r, 0), min(ci + r, m.grid_nN - 1) + 1):
@@ -1214,7 +1227,7 @@ def wall_clearance_k(m, p_n, d_max):
 # --------------------------------------------------------------------------------------
 
 
-@kernel
+@kernel_inline
 def _hull_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
     """Separating-axis test of the box footprint against hull b inflated by r.
 
@@ -1242,7 +1255,7 @@ def _hull_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
     return True
 
 
-@kernel
+@kernel_inline
 def _circle_in_box(m, b, qN, qE, uN, uE, wN, wE, L, W, r):
     """Exact test: circle b inflated by r meets the box footprint."""
     rN = m.circle[b, 0] - qN
@@ -1480,7 +1493,7 @@ def swept_ground_k(m, p0_n, p1_n):
     return min(max(t, 0.0), 1.0)
 
 
-@kernel
+@kernel_inline
 def _earlier(t, c, b, bt, bc, bb):
     """(t, category, building) before (bt, bc, bb), lexicographically."""
     return t < bt or (t == bt and (c < bc or (c == bc and b < bb)))
