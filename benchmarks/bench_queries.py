@@ -7,6 +7,8 @@ Flies the 1,024 x 7 paper closed loop of ``bench_core.py`` to each time in ``--a
 aircraft-substep: the reward's bounded wall clearance (``wall_clearance_k`` within
 20 m), ``inside_building_k`` and ``roof_below_k``; nanoseconds per aircraft, best of
 5 repeats. The loops are compiled with the project's own flags (``_jit.kernel``).
+One loop per query: a shared loop that branches on the query changed how the query
+itself was compiled (``wall_clearance_k`` measured 84 -> 232 ns a call at 5 s).
 """
 
 from __future__ import annotations
