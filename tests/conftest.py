@@ -4,7 +4,6 @@ and one compile of the closed loop per test session under pytest-xdist."""
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, settings
@@ -31,12 +30,12 @@ env.step({a: np.zeros(env.action_space(a).shape, np.float32) for a in env.agents
 
 
 def _driver_cached() -> bool:
-    """The compiled driver is in Numba's on-disk cache of these sources."""
-    from numba.core import config
+    """The compiled driver is in Numba's on-disk cache of these sources (the check
+    the compile-ahead makes before it starts its child)."""
+    from uav_subsume_env.envs._compile_ahead import _cached
+    from uav_subsume_env.envs.core import _run_envs
 
-    import uav_subsume_env._jit  # noqa: F401  (points Numba at the sources' cache)
-
-    return any(Path(config.CACHE_DIR).rglob("core._run_envs-*.nbi"))
+    return _cached(_run_envs)
 
 
 @pytest.hookimpl(trylast=True)

@@ -22,10 +22,10 @@ the work of a small kernel; inlined into its entry kernel it costs nothing, for 
 few seconds more compile of that kernel. Never on the rotations or on a large entry
 kernel that the driver calls (the compile time would explode again). The world's
 point queries of a few lines (``height_above_ground_k``, ``roof_below_k``,
-``inside_building_k`` and the grid helpers of ``world/urban.py``) are inline even
-where the driver calls them: each out-of-line call passed the 32 arrays and scalars
-of ``MapArrays`` (measured ~35 ns a call for ``roof_below_k`` outside the grid, ~4 ns
-inlined; same results bit for bit).
+``inside_building_k``, the grid and height-field helpers of ``world/urban.py``) are
+inline even where the driver calls them: each out-of-line call passed the 32 arrays
+and scalars of ``MapArrays`` (measured ~35 ns a call for ``roof_below_k`` outside the
+grid, ~4 ns inlined; same results bit for bit).
 
 LLVM optimisation level 1 (``_Opt1Compiler``, unless ``NUMBA_OPT`` is set): the kernels
 are scalar code that LLVM's -O3 extras (vectorisers, more inlining) do not speed up.

@@ -156,11 +156,11 @@ def test_wall_clearance_within_a_bound_is_exact_for_the_margin(name):
 
 
 @pytest.mark.parametrize("name", ["paper", "city", "mixed"])
-def test_bounded_wall_query_beyond_every_footprint_returns_at_once(name):
-    """Farther than d_max from the box of every footprint (``bbox_all``, the union
-    of the buildings' boxes) the bounded query returns inf (it skips the ring
-    search, which would prune every building on its box); just inside that
-    distance it still finds the exact wall."""
+def test_bounded_wall_query_beyond_every_footprint_is_inf(name):
+    """``bbox_all`` is the union of the buildings' boxes. Farther than d_max from it
+    the bounded query gives inf (what the ring search gives too: it prunes every
+    building on its box); 5 m outside the footprint that reaches the box's south
+    edge it finds that wall exactly."""
     m = _maps()[name].arrays
     bb = m.bbox
     assert list(m.bbox_all) == [
@@ -180,11 +180,16 @@ def test_bounded_wall_query_beyond_every_footprint_returns_at_once(name):
         p = np.array([qN, qE, -1.0])
         assert wall_clearance_k(m, p, d_max) == math.inf
         assert wall_clearance_k(m, p, math.inf) > d_max
-    for qN, qE in ((m.bbox_all[0] - 5.0, E_mid), (N_mid, m.bbox_all[3] + 5.0)):
-        p = np.array([qN, qE, -1.0])
-        exact = wall_clearance_k(m, p, math.inf)
-        got = wall_clearance_k(m, p, d_max)
-        assert got == exact or (exact >= d_max and got >= d_max)
+    b = int(np.argmin(bb[:, 0]))  # a footprint on the box's south edge, at E_b
+    if m.is_circle[b]:
+        E_b = m.circle[b, 1]
+    else:
+        v = m.ea[m.edge_start[b] : m.edge_start[b + 1]]
+        E_b = v[np.argmin(v[:, 0]), 1]
+    p = np.array([bb[b, 0] - 5.0, E_b, -1.0])
+    exact = wall_clearance_k(m, p, math.inf)
+    assert abs(exact - 5.0) < 1e-9
+    assert wall_clearance_k(m, p, d_max) == exact
 
 
 def test_bbox_helper_is_a_lower_bound():

@@ -1000,11 +1000,25 @@ def _building_point(m, b, qN, qE, vN, vE):
 
 
 @kernel_inline
+def _box_d2(box, qN, qE):
+    """Squared horizontal distance from (qN, qE) to ``box`` (4,) [N_min, E_min, N_max,
+    E_max]."""
+    dN = max(box[0] - qN, qN - box[2], 0.0)
+    dE = max(box[1] - qE, qE - box[3], 0.0)
+    return dN * dN + dE * dE
+
+
+@kernel_inline
 def _bbox_d2(m, b, qN, qE):
     """Squared horizontal distance from (qN, qE) to the bounding box of building b."""
-    dN = max(m.bbox[b, 0] - qN, qN - m.bbox[b, 2], 0.0)
-    dE = max(m.bbox[b, 1] - qE, qE - m.bbox[b, 3], 0.0)
-    return dN * dN + dE * dE
+    return _box_d2(m.bbox[b], qN, qE)
+
+
+@kernel_inline
+def _beyond(d, bound):
+    """``d`` exceeds ``bound`` by more than the searches' tie tolerance: whatever lies
+    at d cannot come closer than bound, nor tie with it."""
+    return d > bound * (1.0 + 1e-8) + 1e-9
 
 
 # Nearest-building searches visit the grid in square rings of cells around the query
@@ -1052,7 +1066,7 @@ def _ring_done(m, qN, qE, ci, cj, r, best_d2):
         qE - (oE + (cj - r) * g),
         oE + (cj + r + 1) * g - qE,
     )
-    return lb > 0.0 and lb * lb > best_d2 * (1.0 + 1e-8) + 1e-9
+    return lb > 0.0 and _beyond(lb * lb, best_d2)
 
 
 @kernel
@@ -1074,12 +1088,10 @@ def _nearest_wall(m, qN, qE, h_min, d2_max):
     circ = False
     if not (m.top_max > h_min):  # no roof above h_min (or no buildings): none counts
         return best, bb, be, bt  # (the rings would visit every cell to find that)
-    if d2_max < math.inf:  # farther than d2_max from the box of every footprint: the
-        # rings would prune every building on its bounding box (each lies in this box)
-        dN = max(m.bbox_all[0] - qN, qN - m.bbox_all[2], 0.0)
-        dE = max(m.bbox_all[1] - qE, qE - m.bbox_all[3], 0.0)
-        if dN * dN + dE * dE > d2_max * (1.0 + 1e-8) + 1e-9:
-            return best, bb, be, bt
+    if d2_max < math.inf and _beyond(_box_d2(m.bbox_all, qN, qE), d2_max):
+        # farther than d2_max from the box of every footprint: the rings would prune
+        # every building on its own box (each lies in this one)
+        return best, bb, be, bt
     ci, cj, r = _ring_start(m, qN, qE)
     while True:
         for i in range(max(ci - r, 0), min(ci + r, m.grid_nN - 1) + 1):
@@ -1093,7 +1105,7 @@ def _nearest_wall(m, qN, qE, h_min, d2_max):
                     if not (m.tops[b] > h_min):
                         continue
                     lim = min(best, d2_max)
-                    if _bbox_d2(m, b, qN, qE) > lim * (1.0 + 1e-8) + 1e-9:
+                    if _beyond(_bbox_d2(m, b, qN, qE), lim):
                         continue  # cannot come closer, nor tie
                     if m.is_circle[b]:
                         rN = qN - m.circle[b, 0]
@@ -1186,7 +1198,7 @@ def building_distance_3d_k(m, p_n):
                     b = m.cell_items[s]
                     dz = max(h - m.tops[b], 0.0)
                     lb = math.hypot(math.sqrt(_bbox_d2(m, b, qN, qE)), dz)
-                    if lb > best * (1.0 + 1e-8) + 1e-9:
+                    if _beyond(lb, best):
                         continue  # cannot come closer, nor tie
                     if _in_footprint(m, b, qN, qE):
                         dh = 0.0
